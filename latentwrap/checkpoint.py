@@ -1,0 +1,257 @@
+"""The checkpoint format: one safetensors file holding the tensors and, in its header, a JSON
+config. Loading reads JSON and raw tensors only; nothing is ever unpickled.
+
+A checkpoint is a file ``*.safetensors``, or a directory holding ``latentwrap.safetensors`` (what
+the pretraining pipeline writes). Keeping the config inside the file's header makes a save one
+atomic rename: a checkpoint can never be half new, half old.
+
+Tensors are named ``model.<parameter>`` for the world model; anything else (e.g. the DDPG actor
+under ``actor.``) is kept in :attr:`Checkpoint.tensors`.
+
+Config fields (``Checkpoint.config``):
+
+- ``format`` (``"latentwrap"``), ``format_version`` (int), ``library_version``;
+- ``model``: :meth:`WorldModel.config` (obs shape, action dim, latent dim, layer sizes, heads);
+- ``observation``: :meth:`ObservationSpec.to_dict` (shape, dtype, Dict key order);
+- ``action_space``: ``shape``, ``low``, ``high`` of the env's own action bounds;
+- ``env``: ``id``, ``action_repeat``, ``kwargs``;
+- ``pixels``: ``frame_stack``, ``size``, ``camera_id`` (empty for state inputs);
+- ``training``: ``env_steps``, ``eval_return`` (or null), plus what the pipeline records;
+- ``extra``: free-form JSON.
+
+Example:
+    >>> import tempfile, gymnasium as gym
+    >>> from latentwrap import WorldModel, save_checkpoint, load_checkpoint
+    >>> model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+    >>> env = gym.make("Pendulum-v1")
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     path = save_checkpoint(d, model, observation_space=env.observation_space,
+    ...                            action_space=env.action_space, env_id="Pendulum-v1")
+    ...     ckpt = load_checkpoint(d)
+    >>> ckpt.model.latent_dim, ckpt.config["env"]["id"]
+    (8, 'Pendulum-v1')
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from latentwrap.envs import ObservationSpec, require_box_actions
+from latentwrap.model import WorldModel
+
+__all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "CheckpointError", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+FILENAME = "latentwrap.safetensors"
+_REQUIRED = ("format_version", "model", "observation", "action_space", "env", "pixels", "training")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable latentwrap checkpoint."""
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint.
+
+    Attributes:
+        model: The world model, in eval mode.
+        config: The JSON config (see the module docstring for its fields).
+        tensors: Tensors that are not the world model's (e.g. ``actor.*``, ``critic.*``).
+        path: The file it was loaded from, if any.
+    """
+
+    model: WorldModel
+    config: dict[str, Any]
+    tensors: dict[str, torch.Tensor] = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def observation_spec(self) -> ObservationSpec:
+        """How raw observations become model inputs."""
+        return ObservationSpec.from_dict(self.config["observation"])
+
+    @property
+    def action_low(self) -> np.ndarray:
+        """The env's lower action bound (the model itself acts in ``[-1, 1]``)."""
+        return np.asarray(self.config["action_space"]["low"], dtype=np.float32)
+
+    @property
+    def action_high(self) -> np.ndarray:
+        """The env's upper action bound."""
+        return np.asarray(self.config["action_space"]["high"], dtype=np.float32)
+
+    @property
+    def action_repeat(self) -> int:
+        """Env steps per model step at training time."""
+        return int(self.config["env"].get("action_repeat", 1))
+
+
+def _library_version() -> str:
+    from latentwrap import __version__
+
+    return __version__
+
+
+def _resolve_file(path: str | os.PathLike) -> Path:
+    path = Path(path)
+    if path.is_file() or (path.suffix == ".safetensors" and not path.is_dir()):
+        return path
+    return path / FILENAME
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: WorldModel,
+    *,
+    observation_space: gym.Space | ObservationSpec,
+    action_space: gym.spaces.Box,
+    env_id: str | None = None,
+    action_repeat: int = 1,
+    env_kwargs: Mapping[str, Any] | None = None,
+    pixels: Mapping[str, Any] | None = None,
+    env_steps: int = 0,
+    eval_return: float | None = None,
+    training: Mapping[str, Any] | None = None,
+    tensors: Mapping[str, torch.Tensor] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Writes a checkpoint atomically (temp file, then rename) and returns its file path.
+
+    Args:
+        path: A ``.safetensors`` file, or a directory (created) to hold ``latentwrap.safetensors``.
+        model: The world model.
+        observation_space: The env's observation space (its Dict key order is recorded) or a
+            ready :class:`ObservationSpec`.
+        action_space: The env's Box action space (bounds are recorded).
+        env_id: Gymnasium id the model was trained on.
+        action_repeat: Env steps per model step.
+        env_kwargs: ``gymnasium.make`` kwargs needed to rebuild the env (JSON-serialisable).
+        pixels: Pixel settings, or ``None``/empty for state inputs.
+        env_steps: Environment steps trained for.
+        eval_return: Last evaluation return.
+        training: More JSON-serialisable training facts (seed, mode, config).
+        tensors: Extra tensors to store beside the model (names must not start with ``model.``).
+        extra: Free-form JSON.
+
+    Raises:
+        TypeError: For a non-Box action space.
+    """
+    require_box_actions(action_space, "save_checkpoint")
+    spec = (
+        observation_space
+        if isinstance(observation_space, ObservationSpec)
+        else ObservationSpec.from_space(observation_space)
+    )
+    config = {
+        "format": "latentwrap",
+        "format_version": FORMAT_VERSION,
+        "library_version": _library_version(),
+        "model": model.config(),
+        "observation": spec.to_dict(),
+        "action_space": {
+            "shape": list(action_space.shape),
+            "low": np.asarray(action_space.low, dtype=np.float64).tolist(),
+            "high": np.asarray(action_space.high, dtype=np.float64).tolist(),
+        },
+        "env": {"id": env_id, "action_repeat": int(action_repeat), "kwargs": dict(env_kwargs or {})},
+        "pixels": dict(pixels or {}),
+        "training": {"env_steps": int(env_steps), "eval_return": eval_return, **(training or {})},
+        "extra": dict(extra or {}),
+    }
+    all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    for name, value in (tensors or {}).items():
+        if name.startswith("model."):
+            raise ValueError(f"extra tensor names must not start with 'model.', got {name!r}")
+        all_tensors[name] = value
+    all_tensors = {k: v.detach().to("cpu").contiguous() for k, v in all_tensors.items()}
+
+    file = _resolve_file(path)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{file.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(all_tensors, tmp, metadata={"latentwrap": json.dumps(config)})
+        os.replace(tmp, file)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return file
+
+
+def _sniff(file: Path) -> str:
+    with open(file, "rb") as f:
+        head = f.read(8)
+    if not head:
+        return "the file is empty"
+    if head[:2] == b"PK":
+        return "it looks like a torch.save/.pt zip archive (pickle), which is refused unread"
+    if head[:1] == b"\x80":
+        return "it looks like a pickle, which is refused unread"
+    return "it is not a valid safetensors file (truncated or corrupt?)"
+
+
+def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> Checkpoint:
+    """Loads a checkpoint written by :func:`save_checkpoint`, without unpickling anything.
+
+    Args:
+        path: The ``.safetensors`` file or the directory holding ``latentwrap.safetensors``.
+        map_location: Device for the tensors.
+
+    Returns:
+        The model (in eval mode), the config and any extra tensors.
+
+    Raises:
+        FileNotFoundError: If there is no checkpoint at ``path``.
+        CheckpointError: If the file is not a readable latentwrap checkpoint (empty, truncated,
+            pickle, missing config fields, newer format), with the file and the problem named.
+    """
+    file = _resolve_file(path)
+    if not file.is_file():
+        raise FileNotFoundError(
+            f"no checkpoint at {file}; pass a directory written by `python -m pretrain --out DIR` "
+            "or a .safetensors file written by latentwrap.save_checkpoint"
+        )
+    try:
+        with safe_open(str(file), framework="pt", device=str(map_location)) as f:
+            metadata = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"cannot read checkpoint {file}: {_sniff(file)} ({exc})") from exc
+    if "latentwrap" not in metadata:
+        raise CheckpointError(f"{file} is a safetensors file but not a latentwrap checkpoint "
+                              "(its header has no 'latentwrap' config)")
+    try:
+        config = json.loads(metadata["latentwrap"])
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"the config in {file} is not valid JSON: {exc}") from exc
+    missing = [k for k in _REQUIRED if k not in config]
+    if missing:
+        raise CheckpointError(f"the config in {file} is missing field(s) {missing}")
+    version = config["format_version"]
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{file} has format version {version!r}, newer than this latentwrap "
+            f"({_library_version()}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
+        )
+    try:
+        model = WorldModel(**config["model"])
+        state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        model.load_state_dict(state)
+    except (TypeError, KeyError, RuntimeError, ValueError) as exc:
+        raise CheckpointError(f"the model in {file} does not match its config: {exc}") from exc
+    model.to(map_location).eval()
+    extra = {k: v for k, v in tensors.items() if not k.startswith("model.")}
+    return Checkpoint(model=model, config=config, tensors=extra, path=file)
