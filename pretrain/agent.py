@@ -1,0 +1,276 @@
+"""The TCRL agent: the world model's consistency update and DDPG (n-step, twin Q) on its latents.
+
+Per update, in this order: consistency update of encoder + dynamics + reward, critic update,
+actor update, then the EMA updates of the momentum encoder and the target critics. Actor and
+critic see latents of the ONLINE encoder, detached: their gradients never reach the encoder.
+
+Example:
+    >>> import torch
+    >>> from pretrain.agent import Agent
+    >>> agent = Agent(obs_shape=(4,), action_dim=2, latent_dim=8, hidden_dim=32)
+    >>> agent.act(torch.zeros(4), std=0.5).shape
+    torch.Size([2])
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from latentwrap.model import WorldModel, consistency_loss, mlp, orthogonal_init_
+
+__all__ = ["Actor", "Critic", "Agent", "NonFiniteLossError", "linear_schedule"]
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; the message names the loss."""
+
+
+def linear_schedule(init: float, final: float, duration: int, step: int) -> float:
+    """``init`` to ``final`` linearly over ``duration`` steps, then ``final``.
+
+    Example:
+        >>> linear_schedule(1.0, 0.1, 100, 50)
+        0.55
+    """
+    mix = min(max(step / max(duration, 1), 0.0), 1.0)
+    return init + mix * (final - init)
+
+
+def _trunk(in_dim: int, width: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width), nn.Tanh())
+
+
+class Actor(nn.Module):
+    """``z -> tanh(mean action)``: ``Linear -> LayerNorm -> Tanh``, then an ELU MLP."""
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
+        super().__init__()
+        self.trunk = _trunk(latent_dim, hidden_dim)
+        self.head = mlp(hidden_dim, (hidden_dim,), action_dim)
+        self.apply(orthogonal_init_)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Mean action in ``[-1, 1]``."""
+        return torch.tanh(self.head(self.trunk(z)))
+
+
+class Critic(nn.Module):
+    """Twin Q heads over a shared ``Linear -> LayerNorm -> Tanh`` layer of ``concat(z, a)``."""
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
+        super().__init__()
+        self.trunk = _trunk(latent_dim + action_dim, hidden_dim)
+        self.q1 = mlp(hidden_dim, (hidden_dim,), 1)
+        self.q2 = mlp(hidden_dim, (hidden_dim,), 1)
+        self.apply(orthogonal_init_)
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(q1, q2)``, each of shape ``z.shape[:-1]``."""
+        h = self.trunk(torch.cat([z, a], dim=-1))
+        return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
+
+
+class Agent:
+    """World model plus DDPG actor/critic, with their optimisers and update rule.
+
+    Args:
+        obs_shape: Model input shape (flattened state, or stacked frames).
+        action_dim: Action size (actions are normalised to ``[-1, 1]``).
+        latent_dim: Latent size.
+        hidden_dim: Width of all MLPs.
+        lr: Adam learning rate.
+        weight_decay: Adam weight decay of the world model's encoder and dynamics.
+        grad_clip: Global grad-norm clip of the world model.
+        horizon, rho, state_coef, reward_coef, loss: The consistency objective.
+        tau: EMA rate of momentum encoder and target critic.
+        gamma: Discount (the buffer applies it to the n-step returns).
+        std_clip: Clip of the target-policy smoothing noise.
+        inverse_dynamics: Adds the inverse-dynamics head to the model.
+        policy: Train actor and critic (``False`` in TCRL-dynamics mode).
+        augment: Optional function applied to observation batches (pixels: random shift).
+        bf16: bfloat16 autocast for the forward passes.
+        device: Torch device.
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        action_dim: int,
+        *,
+        latent_dim: int = 50,
+        hidden_dim: int = 512,
+        lr: float = 3e-4,
+        weight_decay: float = 1e-6,
+        grad_clip: float = 10.0,
+        horizon: int = 5,
+        rho: float = 0.9,
+        state_coef: float = 1.0,
+        reward_coef: float = 1.0,
+        loss: str = "cosine",
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        std_clip: float = 0.3,
+        inverse_dynamics: bool = False,
+        policy: bool = True,
+        augment: Any = None,
+        bf16: bool = False,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = WorldModel(
+            obs_shape, action_dim, latent_dim=latent_dim, hidden_dims=(hidden_dim, hidden_dim),
+            inverse_dynamics=inverse_dynamics,
+        ).to(self.device)
+        wd_params = [*self.model.encoder.parameters(), *self.model.dynamics.parameters()]
+        other = [*self.model.reward_head.parameters()]
+        if self.model.inverse_dynamics is not None:
+            other += list(self.model.inverse_dynamics.parameters())
+        self.model_optim = torch.optim.Adam(
+            [{"params": wd_params, "weight_decay": weight_decay},
+             {"params": other, "weight_decay": 0.0}], lr=lr,
+        )
+        self.policy = policy
+        if policy:
+            self.actor = Actor(latent_dim, action_dim, hidden_dim).to(self.device)
+            self.critic = Critic(latent_dim, action_dim, hidden_dim).to(self.device)
+            self.critic_target = Critic(latent_dim, action_dim, hidden_dim).to(self.device)
+            self.critic_target.load_state_dict(self.critic.state_dict())
+            self.critic_target.requires_grad_(False)
+            self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
+            self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=lr)
+        self.grad_clip = grad_clip
+        self.horizon = horizon
+        self.rho = rho
+        self.state_coef = state_coef
+        self.reward_coef = reward_coef
+        self.loss_kind = loss
+        self.tau = tau
+        self.gamma = gamma
+        self.std_clip = std_clip
+        self.augment = augment
+        self.bf16 = bf16
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    # ----------------------------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, *, std: float = 0.0,
+            generator: torch.Generator | None = None) -> torch.Tensor:
+        """Action in ``[-1, 1]`` for one observation: the mean, plus Gaussian noise if ``std``."""
+        z = self.model.encode(obs.to(self.device).unsqueeze(0))
+        mean = self.actor(z)[0]
+        if std > 0:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+            mean = (mean + std * noise).clamp(-1.0, 1.0)
+        return mean
+
+    def modules(self) -> dict[str, nn.Module]:
+        """The trained modules by name (as stored in checkpoints)."""
+        mods: dict[str, nn.Module] = {"model": self.model}
+        if self.policy:
+            mods.update(actor=self.actor, critic=self.critic, critic_target=self.critic_target)
+        return mods
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """The optimisers by name (for resuming)."""
+        opts: dict[str, torch.optim.Optimizer] = {"model": self.model_optim}
+        if self.policy:
+            opts.update(actor=self.actor_optim, critic=self.critic_optim)
+        return opts
+
+    # --------------------------------------------------------------------------------- updates
+    def update(self, batch: Any, *, std: float = 0.0,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+        """One full update from a replay batch; returns a flat dict of floats.
+
+        Raises:
+            NonFiniteLossError: If a loss is NaN or inf (nothing is stepped with it).
+        """
+        obs = batch.obs if self.augment is None else self.augment(batch.obs, generator)
+        metrics = self.update_model(obs, batch)
+        if self.policy:
+            nstep_obs = batch.nstep_obs
+            if self.augment is not None:
+                nstep_obs = self.augment(nstep_obs.unsqueeze(0), generator)[0]
+            with torch.no_grad(), self._autocast():
+                z_both = self.model.encode(torch.cat([obs[0], nstep_obs])).float()
+            z, z_next = z_both.chunk(2)
+            metrics.update(self.update_critic(z, z_next, batch, std, generator))
+            metrics.update(self.update_actor(z, std, generator))
+            self.soft_update_critic()
+        self.model.update_momentum(self.tau)
+        return metrics
+
+    def update_model(self, obs: torch.Tensor, batch: Any) -> dict[str, float]:
+        """The consistency update of encoder, dynamics and reward (and inverse dynamics)."""
+        with self._autocast():
+            loss, parts = consistency_loss(
+                self.model, obs, batch.actions, batch.rewards, mask=batch.mask, rho=self.rho,
+                state_coef=self.state_coef, reward_coef=self.reward_coef, kind=self.loss_kind,
+            )
+        _check_finite(loss, "loss/consistency")
+        self.model_optim.zero_grad(set_to_none=True)
+        (loss / self.horizon).backward()  # the authors scale the gradient by 1/H
+        grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
+        self.model_optim.step()
+        out = {"loss/consistency": float(loss.detach()), "loss/model_grad_norm": float(grad_norm)}
+        out.update({f"loss/{k}": float(v) for k, v in parts.items()})
+        return out
+
+    def _smoothed(self, z: torch.Tensor, std: float,
+                  generator: torch.Generator | None) -> torch.Tensor:
+        mean = self.actor(z)
+        noise = (torch.randn(mean.shape, generator=generator, device=mean.device) * std)
+        return (mean + noise.clamp(-self.std_clip, self.std_clip)).clamp(-1.0, 1.0)
+
+    def update_critic(self, z: torch.Tensor, z_next: torch.Tensor, batch: Any, std: float,
+                      generator: torch.Generator | None) -> dict[str, float]:
+        """Twin-Q regression on the n-step target ``R + gamma^k min Q_tar(z', pi(z') + eps)``."""
+        with torch.no_grad(), self._autocast():
+            a_next = self._smoothed(z_next, std, generator)
+            q1_t, q2_t = self.critic_target(z_next, a_next)
+            target = batch.nstep_reward + batch.nstep_discount * torch.min(q1_t, q2_t).float()
+        with self._autocast():
+            q1, q2 = self.critic(z, batch.actions[0])
+            loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
+        _check_finite(loss, "loss/critic")
+        self.critic_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_optim.step()
+        return {"loss/critic": float(loss.detach()), "train/q": float(q1.detach().float().mean())}
+
+    def update_actor(self, z: torch.Tensor, std: float,
+                     generator: torch.Generator | None) -> dict[str, float]:
+        """Deterministic policy gradient through ``min(Q1, Q2)``; the critic is not stepped."""
+        self.critic.requires_grad_(False)
+        try:
+            with self._autocast():
+                q1, q2 = self.critic(z, self._smoothed(z, std, generator))
+                loss = -torch.min(q1, q2).float().mean()
+            _check_finite(loss, "loss/actor")
+            self.actor_optim.zero_grad(set_to_none=True)
+            loss.backward()
+            self.actor_optim.step()
+        finally:
+            self.critic.requires_grad_(True)
+        return {"loss/actor": float(loss.detach()), "train/std": float(std)}
+
+    @torch.no_grad()
+    def soft_update_critic(self) -> None:
+        """EMA of the target critics towards the critics."""
+        for p_tar, p in zip(self.critic_target.parameters(), self.critic.parameters()):
+            p_tar.lerp_(p, self.tau)
+
+
+def _check_finite(loss: torch.Tensor, name: str) -> None:
+    if not torch.isfinite(loss):
+        raise NonFiniteLossError(f"{name} is {float(loss)}")

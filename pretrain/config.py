@@ -1,0 +1,170 @@
+"""The pretraining configuration: every hyperparameter of the TCRL paper's table, with its default,
+and the per-task presets (std schedule, latent dim, planning action repeat).
+
+Example:
+    >>> from pretrain.config import Config
+    >>> cfg = Config(env="dm_control/walker-run-v0").resolved()
+    >>> cfg.preset, cfg.std_final, cfg.std_duration, cfg.latent_dim
+    ('medium', 0.1, 150000, 50)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Config", "PRESETS", "task_name", "default_preset"]
+
+#: Policy std schedules ``(init, final, duration in env steps)``; the authors count 50 / 150 /
+#: 500 episodes of 1000 env steps.
+PRESETS: dict[str, dict[str, Any]] = {
+    "easy": {"std_init": 1.0, "std_final": 0.1, "std_duration": 50_000, "latent_dim": 50},
+    "medium": {"std_init": 1.0, "std_final": 0.1, "std_duration": 150_000, "latent_dim": 50},
+    "hard": {"std_init": 1.0, "std_final": 0.2, "std_duration": 500_000, "latent_dim": 100},
+}
+
+_EASY = {
+    "cartpole-balance", "cartpole-balance_sparse", "cartpole-swingup", "ball_in_cup-catch",
+    "finger-spin", "hopper-stand", "pendulum-swingup", "walker-stand", "walker-walk",
+}
+_MEDIUM = {
+    "acrobot-swingup", "cartpole-swingup_sparse", "cheetah-run", "finger-turn_easy",
+    "finger-turn_hard", "fish-swim", "fish-upright", "hopper-hop", "quadruped-walk",
+    "quadruped-run", "reacher-easy", "reacher-hard", "walker-run",
+}
+#: Planning (TCRL-dynamics) action repeat by DMC domain; the paper's table.
+DYNAMICS_ACTION_REPEAT = {
+    "dog": 2, "walker": 2, "finger": 2, "reacher": 4, "quadruped": 4, "cheetah": 4,
+    "ball_in_cup": 6, "cartpole": 8,
+}
+
+
+def task_name(env_id: str) -> str | None:
+    """``"dm_control/cartpole-swingup-v0"`` -> ``"cartpole-swingup"``; ``None`` for non-DMC ids."""
+    if not env_id.startswith("dm_control/"):
+        return None
+    name = env_id[len("dm_control/"):]
+    return name.rsplit("-v", 1)[0]
+
+
+def default_preset(env_id: str) -> str:
+    """The authors' task group: ``hard`` for dog/humanoid, ``easy`` for their easy list and for
+    non-DMC envs, ``medium`` otherwise."""
+    task = task_name(env_id)
+    if task is None or task in _EASY:
+        return "easy"
+    if task.split("-")[0] in ("dog", "humanoid"):
+        return "hard"
+    return "medium"
+
+
+@dataclass
+class Config:
+    """Everything a pretraining run needs; ``None`` fields are filled by :meth:`resolved`."""
+
+    env: str = "dm_control/cartpole-swingup-v0"
+    """Gymnasium id with a Box action space (DMC ids via shimmy)."""
+    steps: int = 500_000
+    """Environment steps to train for (counted after action repeat, as the paper's x-axes)."""
+    seed: int = 1
+    """Seeds torch, the random actions, the replay sampling and the env resets."""
+    out: str = "runs/default"
+    """Output directory: checkpoint, eval.csv, TensorBoard logs, resume state."""
+    mode: str = "ddpg"
+    """``"ddpg"`` (TCRL: DDPG on latents) or ``"dynamics"`` (TCRL-dynamics: MPPI data collection)."""
+    device: str = "auto"
+    """``"auto"`` picks CUDA when present."""
+    preset: str | None = None
+    """``easy`` / ``medium`` / ``hard``; ``None`` picks the authors' group for the task."""
+    action_repeat: int | None = None
+    """Env steps per agent step; ``None``: 2 for DMC (DDPG), the paper's per-domain repeat in
+    dynamics mode, 1 for other envs."""
+    latent_dim: int | None = None
+    """Latent size; ``None`` takes the preset's (50, or 100 for hard tasks)."""
+    hidden_dim: int = 512
+    """Width of every MLP layer."""
+    seed_episodes: int = 10
+    """Episodes of uniform random actions before learning starts."""
+    update_every: int = 2
+    """Agent steps per update."""
+    batch_size: int = 512
+    """Sub-trajectories per update."""
+    lr: float = 3e-4
+    """Adam learning rate (model, actor, critic)."""
+    weight_decay: float = 1e-6
+    """Adam weight decay, on the encoder and dynamics only."""
+    grad_clip: float = 10.0
+    """Global grad-norm clip of the world model."""
+    horizon: int = 5
+    """Rollout horizon H of the consistency loss."""
+    rho: float = 0.9
+    """Rollout discount."""
+    state_coef: float = 1.0
+    """Weight of the latent-consistency term."""
+    reward_coef: float = 1.0
+    """Weight of the reward term."""
+    loss: str = "cosine"
+    """``"cosine"`` (the paper) or ``"mse"`` (ablation)."""
+    inverse_dynamics: bool = False
+    """Train an inverse-dynamics head jointly (pixels, distracting backgrounds)."""
+    tau: float = 0.005
+    """EMA rate of the momentum encoder and the target critics."""
+    gamma: float = 0.99
+    """Discount."""
+    n_step: int = 3
+    """n of the n-step TD target."""
+    std_init: float | None = None
+    """Exploration std at the start of the schedule (preset)."""
+    std_final: float | None = None
+    """Exploration std at the end of the schedule (preset)."""
+    std_duration: int | None = None
+    """Env steps over which the std decays linearly (preset)."""
+    std_clip: float = 0.3
+    """Clip of the target-policy smoothing noise."""
+    eval_every: int = 10_000
+    """Env steps between evaluations (and checkpoints)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation, acting with the mean action (greedy plan in dynamics mode)."""
+    bf16: bool = False
+    """Run the updates' matrix products in bfloat16 autocast (opt-in; fp32 by default)."""
+    planner: dict[str, Any] = field(default_factory=dict)
+    """MPPIController overrides for dynamics mode (horizon, population, elites, iterations...)."""
+
+    def resolved(self) -> Config:
+        """A copy with every ``None`` default filled from the task's preset."""
+        preset = self.preset or default_preset(self.env)
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+        if self.mode not in ("ddpg", "dynamics"):
+            raise ValueError(f"mode must be 'ddpg' or 'dynamics', got {self.mode!r}")
+        values = dict(PRESETS[preset])
+        filled = {k: v for k, v in values.items() if getattr(self, k) is None}
+        repeat = self.action_repeat
+        if repeat is None:
+            task = task_name(self.env)
+            if task is None:
+                repeat = 1
+            elif self.mode == "dynamics":
+                repeat = DYNAMICS_ACTION_REPEAT.get(task.split("-")[0], 2)
+            else:
+                repeat = 2
+        cfg = dataclasses.replace(self, preset=preset, action_repeat=repeat, **filled)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first field with an impossible value."""
+        positive = ("steps", "batch_size", "horizon", "n_step", "update_every", "eval_every",
+                    "hidden_dim", "eval_episodes")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.seed_episodes < 0:
+            raise ValueError(f"seed_episodes must be >= 0, got {self.seed_episodes}")
+        if self.loss not in ("cosine", "mse"):
+            raise ValueError(f"loss must be 'cosine' or 'mse', got {self.loss!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable copy."""
+        return dataclasses.asdict(self)

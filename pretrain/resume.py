@@ -1,0 +1,77 @@
+"""Resume state: everything a run needs to continue (weights, optimiser states, replay buffer,
+counters, RNG states), in one safetensors file written atomically. Nothing is pickled.
+
+Example:
+    >>> import tempfile, torch
+    >>> from pretrain.resume import load_state, save_state
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     save_state(d + "/s.safetensors", {"w": torch.ones(2)}, {"step": 3})
+    ...     tensors, meta = load_state(d + "/s.safetensors")
+    >>> tensors["w"].tolist(), meta["step"]
+    ([1.0, 1.0], 3)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+__all__ = ["save_state", "load_state", "optimizer_to_tensors", "optimizer_from_tensors"]
+
+
+def save_state(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Writes tensors plus JSON ``meta`` to ``path`` via a temp file and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, tmp,
+                  metadata={"meta": json.dumps(meta)})
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_state(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Inverse of :func:`save_state`."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads((f.metadata() or {})["meta"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    return tensors, meta
+
+
+def optimizer_to_tensors(prefix: str, optim: torch.optim.Optimizer
+                         ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Splits an optimiser's state dict into named tensors and JSON-able metadata."""
+    sd = optim.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for pid, state in sd["state"].items():
+        for key, value in state.items():
+            if torch.is_tensor(value):
+                tensors[f"{prefix}.{pid}.{key}"] = value
+            else:
+                scalars.setdefault(str(pid), {})[key] = value
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def optimizer_from_tensors(prefix: str, optim: torch.optim.Optimizer,
+                           tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    """Restores what :func:`optimizer_to_tensors` produced into ``optim``."""
+    state: dict[int, dict[str, Any]] = {}
+    for name, value in tensors.items():
+        if name.startswith(prefix + "."):
+            pid, key = name[len(prefix) + 1:].split(".", 1)
+            state.setdefault(int(pid), {})[key] = value
+    for pid, values in meta.get("scalars", {}).items():
+        state.setdefault(int(pid), {}).update(values)
+    optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})

@@ -1,0 +1,339 @@
+"""The pretraining loop, for both modes: TCRL (DDPG on latents) and TCRL-dynamics (MPPI data).
+
+Data flows one way: env -> replay buffer -> agent update -> checkpoint. Evaluations (every
+``eval_every`` env steps and at the end) append to ``OUT/eval.csv``, write the library checkpoint
+``OUT/latentwrap.safetensors`` and the resume state ``OUT/resume.safetensors``; both are written
+by temp file + rename, so a kill at any point leaves the previous ones loadable.
+
+Example:
+    >>> from pretrain.config import Config
+    >>> from pretrain.trainer import Trainer
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     cfg = Config(env="Pendulum-v1", steps=60, seed_episodes=0, batch_size=8,
+    ...                  hidden_dim=16, eval_every=60, eval_episodes=1, out=d)
+    ...     result = Trainer(cfg, progress=False).run()
+    >>> result["env_step"]
+    60
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from latentwrap.checkpoint import Checkpoint, save_checkpoint
+from latentwrap.envs import ObservationSpec, make_env, resolve_device
+from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
+from pretrain.buffer import ReplayBuffer
+from pretrain.config import Config
+from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state
+
+__all__ = ["Trainer", "RESUME_FILE"]
+
+RESUME_FILE = "resume.safetensors"
+_EPISODE_SEED_STRIDE = 1_000_003
+
+
+class Trainer:
+    """Runs one pretraining job described by a :class:`~pretrain.config.Config`.
+
+    Args:
+        cfg: The run's configuration (``None`` fields are resolved from the task preset).
+        resume: Continue from ``cfg.out``'s resume state instead of starting afresh.
+        progress: Show a progress bar.
+    """
+
+    def __init__(self, cfg: Config, *, resume: bool = False, progress: bool = True) -> None:
+        self.cfg = cfg.resolved()
+        cfg = self.cfg
+        self.out = Path(cfg.out)
+        self.progress = progress
+        self.device = resolve_device(cfg.device)
+        torch.manual_seed(cfg.seed)
+
+        # Envs: one for data, one for evaluation.
+        self.env = make_env(cfg.env, action_repeat=cfg.action_repeat)
+        self.eval_env = make_env(cfg.env, action_repeat=cfg.action_repeat)
+        self.spec = ObservationSpec.from_space(self.env.observation_space)
+        space = self.env.action_space
+        self.action_low = np.asarray(space.low, dtype=np.float32)
+        self.action_high = np.asarray(space.high, dtype=np.float32)
+        action_dim = int(np.prod(space.shape))
+
+        self.agent = Agent(
+            self.spec.shape, action_dim, latent_dim=cfg.latent_dim, hidden_dim=cfg.hidden_dim,
+            lr=cfg.lr, weight_decay=cfg.weight_decay, grad_clip=cfg.grad_clip,
+            horizon=cfg.horizon, rho=cfg.rho, state_coef=cfg.state_coef,
+            reward_coef=cfg.reward_coef, loss=cfg.loss, tau=cfg.tau, gamma=cfg.gamma,
+            std_clip=cfg.std_clip, inverse_dynamics=cfg.inverse_dynamics,
+            policy=cfg.mode == "ddpg", bf16=cfg.bf16, device=self.device,
+        )
+        capacity = max(1024, math.ceil(cfg.steps / cfg.action_repeat) + 16)
+        self.buffer = ReplayBuffer(
+            self.spec.shape, action_dim, horizon=cfg.horizon, n_step=cfg.n_step,
+            gamma=cfg.gamma, capacity=capacity, device=self.device,
+        )
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.np_random = np.random.default_rng(cfg.seed)
+        self.planner = None
+        if cfg.mode == "dynamics":
+            from latentwrap.mppi import MPPIController
+
+            self.planner = MPPIController(self._live_checkpoint(), device=self.device,
+                                          seed=cfg.seed, **cfg.planner)
+
+        self.env_step = 0
+        self.agent_step = 0
+        self.episode = 0
+        self.last_eval: float | None = None
+        self.eval_rows: list[dict[str, Any]] = []
+        self._stop = False
+        if resume:
+            self._load_resume()
+
+    # ------------------------------------------------------------------------------ acting
+    def _obs_tensor(self, obs: Any) -> torch.Tensor:
+        return torch.from_numpy(self.spec.flatten(obs)).to(self.device)
+
+    def _to_env(self, action: np.ndarray) -> np.ndarray:
+        return self.action_low + (action + 1.0) * 0.5 * (self.action_high - self.action_low)
+
+    def _live_checkpoint(self) -> Checkpoint:
+        """An in-memory checkpoint around the model being trained (for the planner)."""
+        return Checkpoint(model=self.agent.model, config=self._checkpoint_config())
+
+    def _checkpoint_config(self) -> dict[str, Any]:
+        return {
+            "observation": self.spec.to_dict(),
+            "action_space": {"shape": list(self.env.action_space.shape),
+                             "low": self.action_low.tolist(), "high": self.action_high.tolist()},
+            "env": {"id": self.cfg.env, "action_repeat": self.cfg.action_repeat, "kwargs": {}},
+            "pixels": {},
+            "model": self.agent.model.config(),
+            "training": {"env_steps": self.env_step},
+        }
+
+    def std(self) -> float:
+        """Exploration std of the DDPG policy at the current env step."""
+        cfg = self.cfg
+        return linear_schedule(cfg.std_init, cfg.std_final, cfg.std_duration, self.env_step)
+
+    def _policy_action(self, obs: Any, *, explore: bool) -> np.ndarray:
+        """Normalised action in ``[-1, 1]`` from the agent or the planner."""
+        if self.planner is not None:
+            if explore:
+                return self.planner.act_normalized(obs, deterministic=False)
+            return self.planner.act_normalized(obs, deterministic=True)
+        std = self.std() if explore else 0.0
+        a = self.agent.act(self._obs_tensor(obs), std=std, generator=self.generator)
+        return a.cpu().numpy()
+
+    # ------------------------------------------------------------------------------ the loop
+    def run(self) -> dict[str, Any]:
+        """Trains to ``cfg.steps`` env steps; returns the final counters and last eval return.
+
+        Raises:
+            NonFiniteLossError: When a loss turns NaN/inf (the last good checkpoint is kept).
+        """
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        writer = _summary_writer(self.out / "tb")
+        bar = _progress_bar(cfg.steps, self.env_step, enabled=self.progress)
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in previous:
+            signal.signal(sig, self._request_stop)
+        seed_agent_steps = 0
+        metrics: dict[str, float] = {}
+        start = time.time()
+        try:
+            obs, ep_return, done = None, 0.0, True
+            while self.env_step < cfg.steps and not self._stop:
+                if done:
+                    obs, _ = self.env.reset(seed=cfg.seed * _EPISODE_SEED_STRIDE + self.episode)
+                    self.buffer.start_episode(self.spec.flatten(obs))
+                    if self.planner is not None:
+                        self.planner.reset()
+                    ep_return, done = 0.0, False
+                seeding = self.episode < cfg.seed_episodes
+                if seeding:
+                    action = self.np_random.uniform(-1.0, 1.0, self.action_low.shape)
+                    seed_agent_steps += 1
+                else:
+                    action = self._policy_action(obs, explore=True)
+                action = action.astype(np.float32)
+                obs, reward, terminated, truncated, _ = self.env.step(self._to_env(action))
+                self.buffer.add(action, float(reward), self.spec.flatten(obs),
+                                bool(terminated), bool(truncated))
+                ep_return += float(reward)
+                self.agent_step += 1
+                self.env_step += cfg.action_repeat
+                bar.update(cfg.action_repeat)
+                done = bool(terminated or truncated)
+
+                if not seeding and self.agent_step % cfg.update_every == 0:
+                    try:
+                        batch = self.buffer.sample(cfg.batch_size, generator=self.generator)
+                        metrics = self.agent.update(batch, std=self.std(),
+                                                    generator=self.generator)
+                    except NonFiniteLossError as exc:
+                        raise NonFiniteLossError(
+                            f"{exc} at env step {self.env_step}; stopped without overwriting the "
+                            f"last good checkpoint in {self.out}"
+                        ) from None
+                    if self.agent_step % 100 == 0:
+                        for key, value in metrics.items():
+                            writer.add_scalar(key, value, self.env_step)
+                        bar.set_postfix(ret=f"{ep_return:.0f}",
+                                        loss=f"{metrics['loss/consistency']:.3f}", refresh=False)
+                if done:
+                    self.episode += 1
+                    writer.add_scalar("train/episode_return", ep_return, self.env_step)
+                    bar.set_postfix(ret=f"{ep_return:.0f}", refresh=False)
+                if self.env_step % cfg.eval_every < cfg.action_repeat or self.env_step >= cfg.steps:
+                    self._evaluate_and_save(writer, time.time() - start)
+            if self._stop and (not self.eval_rows or self.eval_rows[-1]["env_step"] != self.env_step):
+                self._save()  # interrupted between evaluations: keep the progress
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            bar.close()
+            writer.close()
+        return {"env_step": self.env_step, "agent_step": self.agent_step,
+                "episodes": self.episode, "eval_return": self.last_eval,
+                "interrupted": self._stop}
+
+    def _request_stop(self, signum: int, frame: Any) -> None:
+        if self._stop:  # second signal: stop now
+            raise KeyboardInterrupt
+        self._stop = True
+        print(f"\nstopping at env step {self.env_step} (signal {signum}); saving, then "
+              f"`python -m pretrain --resume --out {self.out}` continues", file=sys.stderr)
+
+    # -------------------------------------------------------------------------- evaluation
+    def evaluate(self, episodes: int | None = None) -> float:
+        """Mean return over ``episodes`` evaluation episodes, acting greedily."""
+        episodes = self.cfg.eval_episodes if episodes is None else episodes
+        returns = []
+        for i in range(episodes):
+            obs, _ = self.eval_env.reset(seed=10_000_019 + self.cfg.seed * 1000 + i)
+            if self.planner is not None:
+                self.planner.reset()
+            total, done = 0.0, False
+            while not done:
+                action = self._policy_action(obs, explore=False).astype(np.float32)
+                obs, reward, terminated, truncated, _ = self.eval_env.step(self._to_env(action))
+                total += float(reward)
+                done = bool(terminated or truncated)
+            returns.append(total)
+        if self.planner is not None:
+            self.planner.reset()
+        return float(np.mean(returns))
+
+    def _evaluate_and_save(self, writer: Any, wall: float) -> None:
+        self.last_eval = self.evaluate()
+        row = {"env_step": self.env_step, "eval_return": round(self.last_eval, 3),
+               "episodes": self.episode, "wall_time_s": round(wall, 1)}
+        self.eval_rows.append(row)
+        writer.add_scalar("eval/return", self.last_eval, self.env_step)
+        writer.flush()
+        path = self.out / "eval.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        self._save()
+
+    # ------------------------------------------------------------------------ save / resume
+    def _save(self) -> None:
+        """Resume state first, then the library checkpoint; both atomic."""
+        tensors: dict[str, torch.Tensor] = {}
+        meta: dict[str, Any] = {"config": self.cfg.to_dict(), "optimizers": {}}
+        for name, module in self.agent.modules().items():
+            tensors.update({f"{name}.{k}": v for k, v in module.state_dict().items()})
+        for name, optim in self.agent.optimizers().items():
+            t, m = optimizer_to_tensors(f"optim.{name}", optim)
+            tensors.update(t)
+            meta["optimizers"][name] = m
+        tensors.update({f"buffer.{k}": v for k, v in self.buffer.state_dict().items()})
+        tensors["rng.generator"] = self.generator.get_state()
+        tensors["rng.torch"] = torch.get_rng_state()
+        meta["np_random"] = self.np_random.bit_generator.state
+        meta["counters"] = {"env_step": self.env_step, "agent_step": self.agent_step,
+                            "episode": self.episode, "last_eval": self.last_eval}
+        save_state(self.out / RESUME_FILE, tensors, meta)
+
+        extra = {}
+        if self.agent.policy:
+            for name in ("actor", "critic"):
+                module = self.agent.modules()[name]
+                extra.update({f"{name}.{k}": v for k, v in module.state_dict().items()})
+        save_checkpoint(
+            self.out, self.agent.model, observation_space=self.spec,
+            action_space=self.env.action_space, env_id=self.cfg.env,
+            action_repeat=self.cfg.action_repeat, env_steps=self.env_step,
+            eval_return=self.last_eval, tensors=extra,
+            training={"seed": self.cfg.seed, "mode": self.cfg.mode,
+                      "config": self.cfg.to_dict()},
+        )
+
+    def _load_resume(self) -> None:
+        path = self.out / RESUME_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"cannot resume: no {RESUME_FILE} in {self.out}; start the "
+                                    "run without --resume")
+        tensors, meta = load_state(path)
+        saved = meta["config"]
+        for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim"):
+            if saved[key] != getattr(self.cfg, key):
+                raise ValueError(f"cannot resume {self.out}: it was trained with {key}="
+                                 f"{saved[key]!r}, this run asks for {getattr(self.cfg, key)!r}")
+        for name, module in self.agent.modules().items():
+            prefix = name + "."
+            module.load_state_dict({k[len(prefix):]: v for k, v in tensors.items()
+                                    if k.startswith(prefix)})
+        for name, optim in self.agent.optimizers().items():
+            optimizer_from_tensors(f"optim.{name}", optim, tensors, meta["optimizers"][name])
+        self.buffer.load_state_dict({k[len("buffer."):]: v for k, v in tensors.items()
+                                     if k.startswith("buffer.")})
+        self.generator.set_state(tensors["rng.generator"])
+        torch.set_rng_state(tensors["rng.torch"])
+        self.np_random.bit_generator.state = meta["np_random"]
+        counters = meta["counters"]
+        self.env_step = counters["env_step"]
+        self.agent_step = counters["agent_step"]
+        self.episode = counters["episode"]
+        self.last_eval = counters["last_eval"]
+
+
+def _summary_writer(logdir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is a dependency, but don't die for want of logs
+        return _NullWriter()
+    return SummaryWriter(str(logdir))
+
+
+class _NullWriter:
+    def add_scalar(self, *args: Any, **kwargs: Any) -> None: ...
+    def flush(self) -> None: ...
+    def close(self) -> None: ...
+
+
+def _progress_bar(total: int, initial: int, *, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", disable=not enabled,
+                dynamic_ncols=True, desc="env steps")
