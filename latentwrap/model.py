@@ -57,7 +57,7 @@ def mlp(
     """
     layers: list[nn.Module] = []
     dims = [in_dim, *hidden_dims]
-    for d_in, d_out in zip(dims[:-1], dims[1:]):
+    for d_in, d_out in zip(dims[:-1], dims[1:], strict=True):
         layers += [nn.Linear(d_in, d_out), activation()]
     layers.append(nn.Linear(dims[-1], out_dim))
     net = nn.Sequential(*layers)
@@ -128,7 +128,8 @@ class WorldModel(nn.Module):
     Example:
         >>> model = WorldModel(obs_shape=(3,), action_dim=2, latent_dim=4, hidden_dims=(8,))
         >>> z = model.encode(torch.ones(1, 3))
-        >>> tuple(model.next(z, torch.zeros(1, 2)).shape), tuple(model.reward(z, torch.zeros(1, 2)).shape)
+        >>> a = torch.zeros(1, 2)
+        >>> tuple(model.next(z, a).shape), tuple(model.reward(z, a).shape)
         ((1, 4), (1,))
     """
 
@@ -151,6 +152,8 @@ class WorldModel(nn.Module):
         for name, value in (("action_dim", action_dim), ("latent_dim", latent_dim)):
             if int(value) <= 0:
                 raise ValueError(f"{name} must be positive, got {value}")
+        if any(int(h) <= 0 for h in hidden_dims):
+            raise ValueError(f"hidden_dims must all be positive, got {tuple(hidden_dims)}")
         self.obs_shape = obs_shape
         self.action_dim = int(action_dim)
         self.latent_dim = int(latent_dim)
@@ -166,11 +169,13 @@ class WorldModel(nn.Module):
         self.dynamics = mlp(za, self.hidden_dims, self.latent_dim)
         self.reward_head = mlp(za, self.hidden_dims, 1)
         self.inverse_dynamics = (
-            mlp(2 * self.latent_dim, self.hidden_dims, self.action_dim) if inverse_dynamics else None
+            mlp(2 * self.latent_dim, self.hidden_dims, self.action_dim)
+            if inverse_dynamics
+            else None
         )
 
     def config(self) -> dict:
-        """Constructor arguments, JSON-serialisable: ``WorldModel(**model.config())`` rebuilds it."""
+        """JSON-serialisable constructor arguments: ``WorldModel(**model.config())`` rebuilds it."""
         return {
             "obs_shape": list(self.obs_shape),
             "action_dim": self.action_dim,
@@ -234,7 +239,8 @@ class WorldModel(nn.Module):
     @torch.no_grad()
     def update_momentum(self, tau: float) -> None:
         """EMA step ``theta_tar <- lerp(theta_tar, theta, tau)`` of the momentum encoder."""
-        for p_tar, p in zip(self.momentum_encoder.parameters(), self.encoder.parameters()):
+        pairs = zip(self.momentum_encoder.parameters(), self.encoder.parameters(), strict=True)
+        for p_tar, p in pairs:
             p_tar.lerp_(p, tau)
 
 
@@ -278,13 +284,26 @@ def consistency_loss(
     """
     if kind not in ("cosine", "mse"):
         raise ValueError(f"kind must be 'cosine' or 'mse', got {kind!r}")
-    horizon = actions.shape[0]
+    if actions.dim() != 3 or actions.shape[0] < 1:
+        raise ValueError(
+            f"actions must be (H, B, action_dim) with H >= 1, got shape {tuple(actions.shape)}"
+        )
+    horizon, batch = actions.shape[:2]
     if obs.shape[0] != horizon + 1 or rewards.shape[:1] != (horizon,):
         raise ValueError(
             f"need H + 1 observations and H rewards for H = {horizon} actions, got "
             f"{obs.shape[0]} observations and {rewards.shape[0]} rewards"
         )
-    batch = actions.shape[1]
+    # A (H, B, 1) reward or a (H, 1) mask would silently broadcast against (H, B).
+    checks = [("obs.shape[:2]", tuple(obs.shape[:2]), (horizon + 1, batch)),
+              ("rewards.shape", tuple(rewards.shape), (horizon, batch))]
+    if mask is not None:
+        checks.append(("mask.shape", tuple(mask.shape), (horizon, batch)))
+    for what, got, want in checks:
+        if got != want:
+            raise ValueError(
+                f"{what} is {got}, expected {want} for actions of shape {tuple(actions.shape)}"
+            )
     z0 = model.encode(obs[0])
     with torch.no_grad():
         targets = model.encode(obs[1:], momentum=True)  # all H targets in one call
