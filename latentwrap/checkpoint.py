@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,9 +166,18 @@ def save_checkpoint(
             "low": np.asarray(action_space.low, dtype=np.float64).tolist(),
             "high": np.asarray(action_space.high, dtype=np.float64).tolist(),
         },
-        "env": {"id": env_id, "action_repeat": int(action_repeat), "kwargs": dict(env_kwargs or {})},
+        "env": {
+            "id": env_id,
+            "action_repeat": int(action_repeat),
+            "kwargs": dict(env_kwargs or {}),
+        },
         "pixels": dict(pixels or {}),
-        "training": {"env_steps": int(env_steps), "eval_return": eval_return, **(training or {})},
+        "training": {
+            "env_steps": int(env_steps),
+            # float(): a numpy float32 return is not JSON-serialisable.
+            "eval_return": None if eval_return is None else float(eval_return),
+            **(training or {}),
+        },
         "extra": dict(extra or {}),
     }
     all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
@@ -180,10 +189,14 @@ def save_checkpoint(
 
     file = _resolve_file(path)
     file.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{file.name}.", suffix=".tmp")
-    os.close(fd)
+    # A unique temp name beside the target. safetensors writes its files 0600; give the
+    # checkpoint the permissions a plain new file gets under the user's umask instead.
+    tmp = str(file.parent / f".{file.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
     try:
+        with open(tmp, "xb"):
+            mode = os.stat(tmp).st_mode & 0o777
         save_file(all_tensors, tmp, metadata={"latentwrap": json.dumps(config)})
+        os.chmod(tmp, mode)
         os.replace(tmp, file)
     finally:
         if os.path.exists(tmp):
@@ -203,7 +216,9 @@ def _sniff(file: Path) -> str:
     return "it is not a valid safetensors file (truncated or corrupt?)"
 
 
-def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device = "cpu") -> Checkpoint:
+def load_checkpoint(
+    path: str | os.PathLike, *, map_location: str | torch.device = "cpu"
+) -> Checkpoint:
     """Loads a checkpoint written by :func:`save_checkpoint`, without unpickling anything.
 
     Args:
@@ -220,9 +235,10 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     """
     file = _resolve_file(path)
     if not file.is_file():
+        looked = "" if Path(path) == file else f" (looked for {file})"
         raise FileNotFoundError(
-            f"no checkpoint at {file}; pass a directory written by `python -m pretrain --out DIR` "
-            "or a .safetensors file written by latentwrap.save_checkpoint"
+            f"no checkpoint at {path}{looked}; pass a directory written by `python -m pretrain "
+            "--out DIR` or a .safetensors file written by latentwrap.save_checkpoint"
         )
     try:
         with safe_open(str(file), framework="pt", device=str(map_location)) as f:
@@ -237,11 +253,18 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         config = json.loads(metadata["latentwrap"])
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"the config in {file} is not valid JSON: {exc}") from exc
+    if not isinstance(config, dict):
+        raise CheckpointError(f"the config in {file} is not a JSON object: {config!r:.80}")
     missing = [k for k in _REQUIRED if k not in config]
     if missing:
         raise CheckpointError(f"the config in {file} is missing field(s) {missing}")
     version = config["format_version"]
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise CheckpointError(
+            f"{file} has format version {version!r}; expected an integer from 1 to "
+            f"{FORMAT_VERSION}"
+        )
+    if version > FORMAT_VERSION:
         raise CheckpointError(
             f"{file} has format version {version!r}, newer than this latentwrap "
             f"({_library_version()}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
@@ -250,7 +273,13 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         model = WorldModel(**config["model"])
         state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
         model.load_state_dict(state)
-    except (TypeError, KeyError, RuntimeError, ValueError) as exc:
+        # Parse the observation spec now, so a bad one fails here and not inside a wrapper.
+        spec = ObservationSpec.from_dict(config["observation"])
+        if spec.shape != model.obs_shape:
+            raise ValueError(
+                f"observation shape {spec.shape} differs from the model's {model.obs_shape}"
+            )
+    except (TypeError, KeyError, RuntimeError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"the model in {file} does not match its config: {exc}") from exc
     model.to(map_location).eval()
     extra = {k: v for k, v in tensors.items() if not k.startswith("model.")}
