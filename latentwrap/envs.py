@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -157,6 +157,11 @@ class ObservationSpec:
                     f"the env gives {sorted(space.spaces)}; {fix}"
                 )
             for key in self.keys:
+                if not isinstance(space[key], gym.spaces.Box):
+                    raise TypeError(
+                        f"Dict observation entry {key!r} must be a Box, the env gives "
+                        f"{space[key]}; {fix}"
+                    )
                 got = tuple(space[key].shape)
                 if math.prod(got) != math.prod(self.key_shapes[key]):
                     raise ValueError(
@@ -166,7 +171,9 @@ class ObservationSpec:
                 self._check_dtype(space[key].dtype, f"observation entry {key!r}")
             return
         if not isinstance(space, gym.spaces.Box):
-            raise TypeError(f"the checkpoint expects a Box observation, the env gives {space}; {fix}")
+            raise TypeError(
+                f"the checkpoint expects a Box observation, the env gives {space}; {fix}"
+            )
         if tuple(space.shape) != self.shape:
             raise ValueError(
                 f"observation shape {tuple(space.shape)} differs from the checkpoint's "
@@ -200,9 +207,22 @@ class ObservationSpec:
                             f"{type(obs).__name__}")
         if batched:
             parts = [np.asarray(obs[k], dtype=out_dtype) for k in self.keys]
-            n = parts[0].shape[0]
-            return np.concatenate([p.reshape(n, -1) for p in parts], axis=1)
-        return np.concatenate([np.asarray(obs[k], dtype=out_dtype).ravel() for k in self.keys])
+            n = parts[0].shape[0] if parts[0].ndim else 0
+            flat = np.concatenate([p.reshape(n, -1) for p in parts], axis=1)
+            expected = (n, *self.shape)
+        else:
+            flat = np.concatenate(
+                [np.asarray(obs[k], dtype=out_dtype).ravel() for k in self.keys]
+            )
+            expected = self.shape
+        # Entries of the wrong size would otherwise shift every later entry silently.
+        if flat.shape != expected:
+            sizes = {k: tuple(np.shape(obs[k])) for k in self.keys}
+            raise ValueError(
+                f"Dict observation flattens to shape {flat.shape}, expected {expected}; entry "
+                f"shapes are {sizes}, the checkpoint expects {dict(self.key_shapes)}"
+            )
+        return flat
 
 
 class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -213,7 +233,7 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
         repeat: Env steps per agent step (>= 1).
 
     Raises:
-        TypeError: If the action space is not a ``Box``.
+        TypeError: If the action space is not a ``Box``, or ``repeat`` is not an integer.
         ValueError: If ``repeat < 1``.
 
     Example:
@@ -224,7 +244,10 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, repeat: int) -> None:
         require_box_actions(env.action_space, "ActionRepeat")
-        if not isinstance(repeat, (int, np.integer)) or repeat < 1:
+        if not isinstance(repeat, (int, np.integer)) or isinstance(repeat, bool):
+            raise TypeError(f"repeat must be an integer >= 1, got {type(repeat).__name__} "
+                            f"{repeat!r}")
+        if repeat < 1:
             raise ValueError(f"repeat must be an integer >= 1, got {repeat!r}")
         gym.utils.RecordConstructorArgs.__init__(self, repeat=int(repeat))
         gym.Wrapper.__init__(self, env)
@@ -278,7 +301,11 @@ def make_env(
         env = make_pixel_env(env_id, **pixels, **kwargs)
     else:
         env = gym.make(env_id, **kwargs)
-    require_box_actions(env.action_space, f"env {env_id!r}")
+    try:
+        require_box_actions(env.action_space, f"env {env_id!r}")
+    except (TypeError, ValueError):
+        env.close()
+        raise
     if action_repeat != 1:
         env = ActionRepeat(env, action_repeat)
     return env
