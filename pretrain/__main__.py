@@ -59,6 +59,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
     p.add_argument("--mode", default=None, choices=["ddpg", "dynamics"],
                    help="ddpg: TCRL (DDPG on latents); dynamics: TCRL-dynamics (MPPI only)")
     p.add_argument("--device", default=None, help="auto (CUDA when present), cpu, cuda, ...")
+    p.add_argument("--threads", default=None, type=int,
+                   help="torch CPU threads (1 per run when several runs share the cores)")
     p.add_argument("--eval-every", default=None, type=float, help="env steps between evals")
     p.add_argument("--eval-episodes", default=None, type=int, help="episodes per evaluation")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the updates")
@@ -86,6 +88,7 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
             p.error(f"--set {item}: {exc}")
     direct = {"env": args.env, "steps": None if args.steps is None else int(args.steps),
               "seed": args.seed, "out": args.out, "mode": args.mode, "device": args.device,
+              "threads": args.threads,
               "eval_every": None if args.eval_every is None else int(args.eval_every),
               "eval_episodes": args.eval_episodes, "bf16": True if args.bf16 else None}
     values.update({k: v for k, v in direct.items() if v is not None})

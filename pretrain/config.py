@@ -72,9 +72,12 @@ class Config:
     out: str = "runs/default"
     """Output directory: checkpoint, eval.csv, TensorBoard logs, resume state."""
     mode: str = "ddpg"
-    """``"ddpg"`` (TCRL: DDPG on latents) or ``"dynamics"`` (TCRL-dynamics: MPPI data collection)."""
+    """``"ddpg"`` (TCRL: DDPG on latents) or ``"dynamics"`` (TCRL-dynamics: MPPI data)."""
     device: str = "auto"
     """``"auto"`` picks CUDA when present."""
+    threads: int | None = None
+    """Torch CPU threads; ``None`` keeps torch's default. Use 1 per run when runs share cores:
+    oversubscribed threads slow the updates by 10x or more."""
     preset: str | None = None
     """``easy`` / ``medium`` / ``hard``; ``None`` picks the authors' group for the task."""
     action_repeat: int | None = None

@@ -59,6 +59,8 @@ class Trainer:
         self.out = Path(cfg.out)
         self.progress = progress
         self.device = resolve_device(cfg.device)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
 
         # Envs: one for data, one for evaluation.
@@ -202,7 +204,8 @@ class Trainer:
                     bar.set_postfix(ret=f"{ep_return:.0f}", refresh=False)
                 if self.env_step % cfg.eval_every < cfg.action_repeat or self.env_step >= cfg.steps:
                     self._evaluate_and_save(writer, time.time() - start)
-            if self._stop and (not self.eval_rows or self.eval_rows[-1]["env_step"] != self.env_step):
+            saved = self.eval_rows and self.eval_rows[-1]["env_step"] == self.env_step
+            if self._stop and not saved:
                 self._save()  # interrupted between evaluations: keep the progress
         finally:
             for sig, handler in previous.items():
