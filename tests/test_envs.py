@@ -252,3 +252,19 @@ def test_make_env_from_checkpoint_needs_an_env_id(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="this checkpoint records no env id; build the env "
                                          "yourself"):
         make_env_from_checkpoint(file)
+
+
+def test_real_walker_height_is_a_scalar_entry() -> None:
+    env = make_env("dm_control/walker-walk-v0")
+    try:
+        space = env.observation_space
+        assert space["height"].shape == ()
+        spec = ObservationSpec.from_space(space)
+        assert spec.shape == (24,) and spec.key_shapes["height"] == ()
+        obs, _ = env.reset(seed=0)
+        flat = spec.flatten(obs)
+        i = spec.keys.index("height")
+        start = sum(int(np.prod(spec.key_shapes[k])) for k in spec.keys[:i])
+        assert flat[start] == np.float32(obs["height"])
+    finally:
+        env.close()
