@@ -288,6 +288,7 @@ def make_env(
 
     Raises:
         TypeError: For a non-Box action space.
+        NotImplementedError: For pixel settings while ``latentwrap.pixels`` is missing.
 
     Example:
         >>> env = make_env("Pendulum-v1", action_repeat=2)
@@ -296,7 +297,15 @@ def make_env(
     """
     _register_dm_control(env_id)
     if pixels:
-        from latentwrap.pixels import make_pixel_env
+        try:
+            from latentwrap.pixels import make_pixel_env
+        except ModuleNotFoundError as exc:
+            if exc.name != "latentwrap.pixels":
+                raise
+            raise NotImplementedError(
+                f"pixel settings {dict(pixels)} need latentwrap.pixels, which this version of "
+                "latentwrap does not include; use a state checkpoint (no pixel settings)"
+            ) from exc
 
         env = make_pixel_env(env_id, **pixels, **kwargs)
     else:
