@@ -235,6 +235,7 @@ class Agent:
     def update_critic(self, z: torch.Tensor, z_next: torch.Tensor, batch: Any, std: float,
                       generator: torch.Generator | None) -> dict[str, float]:
         """Twin-Q regression on the n-step target ``R + gamma^k min Q_tar(z', pi(z') + eps)``."""
+        z, z_next = z.detach(), z_next.detach()  # the critic never trains the encoder
         with torch.no_grad(), self._autocast():
             a_next = self._smoothed(z_next, std, generator)
             q1_t, q2_t = self.critic_target(z_next, a_next)
@@ -251,6 +252,7 @@ class Agent:
     def update_actor(self, z: torch.Tensor, std: float,
                      generator: torch.Generator | None) -> dict[str, float]:
         """Deterministic policy gradient through ``min(Q1, Q2)``; the critic is not stepped."""
+        z = z.detach()  # the actor never trains the encoder
         self.critic.requires_grad_(False)
         try:
             with self._autocast():
@@ -267,10 +269,11 @@ class Agent:
     @torch.no_grad()
     def soft_update_critic(self) -> None:
         """EMA of the target critics towards the critics."""
-        for p_tar, p in zip(self.critic_target.parameters(), self.critic.parameters()):
+        for p_tar, p in zip(self.critic_target.parameters(), self.critic.parameters(),
+                            strict=True):
             p_tar.lerp_(p, self.tau)
 
 
 def _check_finite(loss: torch.Tensor, name: str) -> None:
     if not torch.isfinite(loss):
-        raise NonFiniteLossError(f"{name} is {float(loss)}")
+        raise NonFiniteLossError(f"{name} is {float(loss.detach())}")
