@@ -157,14 +157,38 @@ class Config:
         return cfg
 
     def validate(self) -> None:
-        """Raises ``ValueError`` naming the first field with an impossible value."""
+        """Raises ``TypeError`` / ``ValueError`` naming the first field with a wrong type or an
+        impossible value."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            kind = str(f.type).split(" ")[0]
+            if value is None and "None" in str(f.type):
+                continue
+            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
+                raise TypeError(f"{f.name} must be an int, got {type(value).__name__} "
+                                f"{value!r}; write e.g. {f.name}=10_000, not 1e4")
+            if kind == "float" and (isinstance(value, bool)
+                                    or not isinstance(value, (int, float))):
+                raise TypeError(f"{f.name} must be a float, got {type(value).__name__} "
+                                f"{value!r}")
         positive = ("steps", "batch_size", "horizon", "n_step", "update_every", "eval_every",
-                    "hidden_dim", "eval_episodes")
+                    "hidden_dim", "eval_episodes", "latent_dim", "action_repeat", "threads",
+                    "lr", "grad_clip")
         for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.seed_episodes < 0:
-            raise ValueError(f"seed_episodes must be >= 0, got {self.seed_episodes}")
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ValueError(f"{name} must be positive, got {value}")
+        non_negative = ("seed_episodes", "weight_decay", "std_clip", "std_init", "std_final",
+                        "std_duration", "state_coef", "reward_coef")
+        for name in non_negative:
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        for name, low_open in (("tau", True), ("rho", True), ("gamma", False)):
+            value = getattr(self, name)
+            if not (0 < value <= 1 if low_open else 0 <= value <= 1):
+                interval = "(0, 1]" if low_open else "[0, 1]"
+                raise ValueError(f"{name} must be in {interval}, got {value}")
         if self.loss not in ("cosine", "mse"):
             raise ValueError(f"loss must be 'cosine' or 'mse', got {self.loss!r}")
 
