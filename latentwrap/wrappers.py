@@ -142,7 +142,14 @@ class LatentEncoder:
         with np.errstate(all="ignore"):  # inf/NaN propagate silently, as in torch
             for layer in self._numpy_layers:
                 if isinstance(layer, nn.ELU):
-                    h = np.where(h > 0, h, layer.alpha * np.expm1(np.minimum(h, 0)))
+                    # max(h, 0) + alpha * expm1(min(h, 0)), in place: ELU, bit for bit.
+                    h = h.copy() if h is flat else h  # never write into the caller's array
+                    neg = np.minimum(h, 0)
+                    np.expm1(neg, out=neg)
+                    if layer.alpha != 1.0:
+                        neg *= layer.alpha
+                    np.maximum(h, 0, out=h)
+                    h += neg
                     continue
                 weight = layer.weight
                 if weight.device.type != "cpu" or weight.dtype != torch.float32:

@@ -392,3 +392,17 @@ def test_vector_wrapper_on_sync_dm_control_dict_envs(tmp_path: Path) -> None:
     assert calls[0] == 4
     envs.close()
     raw.close()
+
+
+def test_fast_path_elu_alpha_and_caller_arrays_untouched(tmp_path: Path) -> None:
+    file, _ = save_for_env(tmp_path / "alpha", FakeEnv(spaces.Box(-1, 1, (3,))))
+    ckpt = load_checkpoint(file)
+    ckpt.model.encoder[1] = torch.nn.ELU(alpha=0.3)  # an ELU other than the default
+    enc = LatentEncoder(ckpt, device="cpu")
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        obs = rng.normal(scale=3.0, size=3).astype(np.float32)
+        before = obs.copy()
+        assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+        np.testing.assert_array_equal(obs, before)
+    assert enc._numpy_layers is not None
