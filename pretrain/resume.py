@@ -74,4 +74,7 @@ def optimizer_from_tensors(prefix: str, optim: torch.optim.Optimizer,
             state.setdefault(int(pid), {})[key] = value
     for pid, values in meta.get("scalars", {}).items():
         state.setdefault(int(pid), {}).update(values)
-    optim.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    # JSON turned tuples (Adam's betas) into lists; give them back as the optimiser made them.
+    groups = [{k: tuple(v) if isinstance(v, list) and k != "params" else v
+               for k, v in group.items()} for group in meta["param_groups"]]
+    optim.load_state_dict({"state": state, "param_groups": groups})

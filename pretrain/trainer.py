@@ -99,6 +99,9 @@ class Trainer:
         self.episode = 0
         self.last_eval: float | None = None
         self.eval_rows: list[dict[str, Any]] = []
+        #: ``(env_step, metrics)`` of one update per 100 agent steps (what TensorBoard gets),
+        #: since this Trainer started; not part of the resume state.
+        self.history: list[tuple[int, dict[str, float]]] = []
         self._stop = False
         if resume:
             self._load_resume()
@@ -193,7 +196,9 @@ class Trainer:
                             f"{exc} at env step {self.env_step}; stopped without overwriting the "
                             f"last good checkpoint in {self.out}"
                         ) from None
-                    if self.agent_step % 100 == 0:
+                    # One update per 100 agent steps, whatever update_every is.
+                    if self.agent_step % 100 < cfg.update_every:
+                        self.history.append((self.env_step, dict(metrics)))
                         for key, value in metrics.items():
                             writer.add_scalar(key, value, self.env_step)
                         bar.set_postfix(ret=f"{ep_return:.0f}",
