@@ -21,8 +21,24 @@ from pretrain.config import Config
 __all__ = ["main", "parse_args"]
 
 
+def _count(text: str) -> int:
+    """A whole number of steps, also in float notation (``1e4``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+    return int(value)
+
+
 def _coerce(field: dataclasses.Field, text: str) -> object:
     hint = typing.get_type_hints(Config)[field.name]
+    if typing.get_origin(hint) is dict:  # e.g. planner={"horizon": 8}
+        value = json.loads(text)
+        if not isinstance(value, dict):
+            raise ValueError(f"{field.name} takes a JSON object, got {text!r}")
+        return value
     args = [a for a in typing.get_args(hint) if a is not type(None)] or [hint]
     base = args[0]
     if text.lower() == "none" and type(None) in typing.get_args(hint):
@@ -34,7 +50,10 @@ def _coerce(field: dataclasses.Field, text: str) -> object:
             return False
         raise ValueError(f"{field.name} takes true/false, got {text!r}")
     if base is int:
-        return int(float(text)) if float(text).is_integer() else int(text)
+        try:
+            return _count(text)
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(str(exc)) from None
     if base in (float, str):
         return base(text)
     return json.loads(text)
@@ -53,7 +72,7 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     d = Config()
     p.add_argument("--env", default=None, help=f"Gymnasium env id (default {d.env})")
-    p.add_argument("--steps", default=None, type=float, help=f"env steps (default {d.steps})")
+    p.add_argument("--steps", default=None, type=_count, help=f"env steps (default {d.steps})")
     p.add_argument("--seed", default=None, type=int, help=f"seed (default {d.seed})")
     p.add_argument("--out", default=None, help=f"output directory (default {d.out})")
     p.add_argument("--mode", default=None, choices=["ddpg", "dynamics"],
@@ -61,7 +80,7 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
     p.add_argument("--device", default=None, help="auto (CUDA when present), cpu, cuda, ...")
     p.add_argument("--threads", default=None, type=int,
                    help="torch CPU threads (1 per run when several runs share the cores)")
-    p.add_argument("--eval-every", default=None, type=float, help="env steps between evals")
+    p.add_argument("--eval-every", default=None, type=_count, help="env steps between evals")
     p.add_argument("--eval-episodes", default=None, type=int, help="episodes per evaluation")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the updates")
     p.add_argument("--resume", action="store_true",
@@ -86,10 +105,10 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
             values[name] = _coerce(fields[name], text)
         except ValueError as exc:
             p.error(f"--set {item}: {exc}")
-    direct = {"env": args.env, "steps": None if args.steps is None else int(args.steps),
+    direct = {"env": args.env, "steps": args.steps,
               "seed": args.seed, "out": args.out, "mode": args.mode, "device": args.device,
               "threads": args.threads,
-              "eval_every": None if args.eval_every is None else int(args.eval_every),
+              "eval_every": args.eval_every,
               "eval_episodes": args.eval_episodes, "bf16": True if args.bf16 else None}
     values.update({k: v for k, v in direct.items() if v is not None})
     return Config(**values), args.resume, not args.no_progress

@@ -1,0 +1,274 @@
+"""``python -m pretrain``: argument parsing, exit codes, and runs interrupted by SIGTERM and
+SIGKILL that continue with ``--resume``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from conftest import FakeEnv
+from gymnasium import spaces
+
+from latentwrap import load_checkpoint
+from pretrain.__main__ import main, parse_args
+from pretrain.config import Config
+from pretrain.resume import load_state
+from pretrain.trainer import RESUME_FILE, Trainer
+
+torch.set_num_threads(1)
+
+TINY = ["--set", "hidden_dim=16", "--set", "batch_size=16", "--set", "latent_dim=8",
+        "--set", "seed_episodes=1", "--eval-episodes", "1", "--threads", "1", "--no-progress"]
+
+
+def child_env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1"}
+
+
+def pretrain_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pretrain", *args]
+
+
+def eval_steps(out: Path) -> list[int]:
+    path = out / "eval.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [int(row["env_step"]) for row in csv.DictReader(f)]
+
+
+def wait_for_evals(proc: subprocess.Popen, out: Path, count: int, timeout: float = 90) -> None:
+    deadline = time.time() + timeout
+    while len(eval_steps(out)) < count:
+        if proc.poll() is not None:
+            raise AssertionError(f"run ended early ({proc.returncode}): "
+                                 f"{proc.stderr.read() if proc.stderr else ''}")
+        if time.time() > deadline:
+            proc.kill()
+            raise AssertionError(f"no {count} evaluations within {timeout} s")
+        time.sleep(0.1)
+
+
+# ---------------------------------------------------------------------------- parsing
+def test_steps_in_float_notation() -> None:
+    cfg, resume, progress = parse_args(["--steps", "1e4", "--eval-every", "2.5e3"])
+    assert cfg.steps == 10_000 and type(cfg.steps) is int
+    assert cfg.eval_every == 2_500 and type(cfg.eval_every) is int
+    assert (resume, progress) == (False, True)
+
+
+def test_fractional_steps_are_refused(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--steps", "1.5"])
+    assert exc.value.code == 2
+    assert "expected a whole number, got '1.5'" in capsys.readouterr().err
+
+
+def test_set_overrides_with_the_fields_types() -> None:
+    cfg, _, _ = parse_args([
+        "--set", "batch_size=64", "--set", "lr=1e-3", "--set", "bf16=true", "--set",
+        "preset=hard", "--set", "latent_dim=none", "--set", "steps=2e4", "--set",
+        'planner={"horizon": 4, "population": 64}', "--set", "tau=0.01",
+    ])
+    assert cfg.batch_size == 64 and type(cfg.batch_size) is int
+    assert cfg.lr == 1e-3 and type(cfg.lr) is float
+    assert cfg.bf16 is True and cfg.preset == "hard" and cfg.latent_dim is None
+    assert cfg.steps == 20_000 and type(cfg.steps) is int
+    assert cfg.planner == {"horizon": 4, "population": 64} and cfg.tau == 0.01
+    cfg.resolved()  # valid as a whole
+
+
+def test_direct_flags_win_over_set() -> None:
+    cfg, _, _ = parse_args(["--set", "steps=5", "--steps", "7", "--env", "Pendulum-v1"])
+    assert cfg.steps == 7 and cfg.env == "Pendulum-v1"
+
+
+@pytest.mark.parametrize(("item", "message"), [
+    ("bogus=1", r"--set takes FIELD=VALUE with FIELD one of \[.*'batch_size'.*\]; got "
+                r"'bogus=1'"),
+    ("batch_size", r"got 'batch_size'"),
+    ("batch_size=abc", r"--set batch_size=abc: expected a whole number, got 'abc'"),
+    ("batch_size=1.5", r"--set batch_size=1.5: expected a whole number"),
+    ("bf16=maybe", r"bf16 takes true/false, got 'maybe'"),
+    ("lr=fast", r"--set lr=fast: could not convert string to float"),
+    ("planner=[1]", r"planner takes a JSON object"),
+])
+def test_bad_set_is_a_usage_error(item: str, message: str,
+                                  capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--set", item])
+    assert exc.value.code == 2
+    assert re.search(message, capsys.readouterr().err), item
+
+
+def test_resume_reads_the_saved_config(tmp_path: Path) -> None:
+    (tmp_path / "config.json").write_text(json.dumps(
+        Config(env="Pendulum-v1", hidden_dim=16, steps=300, out=str(tmp_path)).to_dict()))
+    cfg, resume, _ = parse_args(["--resume", "--out", str(tmp_path), "--steps", "900"])
+    assert resume and cfg.env == "Pendulum-v1" and cfg.hidden_dim == 16 and cfg.steps == 900
+
+
+# ------------------------------------------------------------------------- exit codes
+def test_main_trains_and_prints_the_result(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    code = main(["--env", "Pendulum-v1", "--steps", "200", "--eval-every", "200", "--out",
+                 str(tmp_path), *TINY])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env_step"] == 200 and result["interrupted"] is False
+    assert result["out"] == str(tmp_path)
+    assert load_checkpoint(tmp_path).config["training"]["env_steps"] == 200
+
+
+def test_resume_without_a_resume_file_exits_2(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture) -> None:
+    assert main(["--resume", "--out", str(tmp_path / "nothing"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot resume: no resume.safetensors in" in err and "without --resume" in err
+
+
+def test_bad_value_exits_2_naming_the_field(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture) -> None:
+    assert main(["--env", "Pendulum-v1", "--out", str(tmp_path), "--set", "lr=-1",
+                 "--no-progress"]) == 2
+    assert "error: lr must be positive, got -1.0" in capsys.readouterr().err
+
+
+def test_discrete_env_exits_2_with_the_space_on_stderr(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        pretrain_cmd("--env", "CartPole-v1", "--steps", "100", "--out", str(tmp_path), *TINY),
+        capture_output=True, text=True, timeout=120, env=child_env(),
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "continuous Box action space, got Discrete(2)" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+class NaNRewardEnv(FakeEnv):
+    """Box observations; the reward turns NaN after ``nan_after`` steps of this instance."""
+
+    def __init__(self, nan_after: int = 150) -> None:
+        super().__init__(spaces.Box(-1.0, 1.0, (3,), np.float32), episode_length=50,
+                         end="truncated", obs_fn=lambda t: np.full(3, np.sin(t), np.float32))
+        self.nan_after = nan_after
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = super().step(action)
+        reward = float("nan") if self.total_steps > self.nan_after else reward / 50.0
+        return obs, reward, terminated, truncated, info
+
+
+NAN_ID = "LatentwrapTestCLI/NaNReward-v0"
+if NAN_ID not in gym.registry:
+    gym.register(NAN_ID, entry_point=NaNRewardEnv)
+
+
+def test_nan_loss_exits_3_and_keeps_the_checkpoint(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    code = main(["--env", NAN_ID, "--steps", "1000", "--eval-every", "100", "--out",
+                 str(tmp_path), *TINY, "--set", "seed_episodes=0"])
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert re.search(r"error: loss/\w+ is nan at env step 1[5-9]\d; stopped "
+                                   r"without overwriting the last good checkpoint", err), err
+    assert load_checkpoint(tmp_path).config["training"]["env_steps"] == 100
+    assert eval_steps(tmp_path) == [100]
+
+
+# ------------------------------------------------------------------ interrupt and resume
+def assert_resumes_to_saved_state(out: Path) -> dict[str, Any]:
+    """A Trainer resumed from ``out`` holds exactly what the resume file holds."""
+    tensors, meta = load_state(out / RESUME_FILE)
+    cfg = Config(**json.loads((out / "config.json").read_text()))
+    trainer = Trainer(cfg, resume=True, progress=False)
+    counters = meta["counters"]
+    assert (trainer.env_step, trainer.agent_step, trainer.episode) == (
+        counters["env_step"], counters["agent_step"], counters["episode"])
+    for name, module in trainer.agent.modules().items():
+        for key, value in module.state_dict().items():
+            assert torch.equal(value, tensors[f"{name}.{key}"]), f"{name}.{key}"
+    for name, optim in trainer.agent.optimizers().items():
+        state = optim.state_dict()["state"]
+        assert state, name
+        for pid, values in state.items():
+            for key, value in values.items():  # Adam's step counts, exp_avg, exp_avg_sq
+                assert torch.equal(value, tensors[f"optim.{name}.{pid}.{key}"]), (name, key)
+    assert len(trainer.buffer) == tensors["buffer.actions"].shape[0] == counters["agent_step"]
+    for key, value in trainer.buffer.state_dict().items():
+        assert torch.equal(value, tensors[f"buffer.{key}"]), key
+    assert torch.equal(trainer.generator.get_state(), tensors["rng.generator"])
+    assert torch.equal(torch.get_rng_state(), tensors["rng.torch"])
+    assert trainer.np_random.bit_generator.state == meta["np_random"]
+    return counters
+
+
+def continue_run(out: Path, steps: int) -> dict[str, Any]:
+    proc = subprocess.run(
+        pretrain_cmd("--resume", "--out", str(out), "--steps", str(steps), "--no-progress"),
+        capture_output=True, text=True, timeout=120, env=child_env(),
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["env_step"] == steps and not result["interrupted"]
+    assert eval_steps(out)[-1] == steps
+    return result
+
+
+def start_long_run(out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        pretrain_cmd("--env", "Pendulum-v1", "--steps", "100000", "--eval-every", "200",
+                     "--out", str(out), *TINY),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env(),
+    )
+
+
+def test_sigterm_saves_and_resume_continues(tmp_path: Path) -> None:
+    proc = start_long_run(tmp_path)
+    try:
+        wait_for_evals(proc, tmp_path, 1)
+        time.sleep(0.5)  # between evaluations
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "stopping at env step" in stderr and "--resume" in stderr
+    result = json.loads(stdout.strip().splitlines()[-1])
+    assert result["interrupted"] is True and 200 <= result["env_step"] < 100_000
+    counters = assert_resumes_to_saved_state(tmp_path)
+    assert counters["env_step"] == result["env_step"]  # saved where it stopped
+    assert load_checkpoint(tmp_path).config["training"]["env_steps"] == result["env_step"]
+    continue_run(tmp_path, counters["env_step"] + 100)
+
+
+def test_sigkill_keeps_the_last_checkpoint_and_resume_continues(tmp_path: Path) -> None:
+    proc = start_long_run(tmp_path)
+    try:
+        wait_for_evals(proc, tmp_path, 2)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    evaluated = eval_steps(tmp_path)
+    ckpt = load_checkpoint(tmp_path)  # the previous checkpoint is intact
+    assert ckpt.config["training"]["env_steps"] in evaluated
+    counters = assert_resumes_to_saved_state(tmp_path)
+    assert counters["env_step"] in evaluated and counters["env_step"] >= 200
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    continue_run(tmp_path, counters["env_step"] + 100)
