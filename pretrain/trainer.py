@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -304,7 +305,8 @@ class Trainer:
                                     "run without --resume")
         tensors, meta = load_state(path)
         saved = meta["config"]
-        for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim"):
+        for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim",
+                    "inverse_dynamics"):
             if saved[key] != getattr(self.cfg, key):
                 raise ValueError(f"cannot resume {self.out}: it was trained with {key}="
                                  f"{saved[key]!r}, this run asks for {getattr(self.cfg, key)!r}")
@@ -324,6 +326,26 @@ class Trainer:
         self.agent_step = counters["agent_step"]
         self.episode = counters["episode"]
         self.last_eval = counters["last_eval"]
+        self._drop_eval_rows_after(self.env_step)
+
+    def _drop_eval_rows_after(self, env_step: int) -> None:
+        """Drops eval.csv rows newer than the resume state: a kill between appending a row and
+        saving the state leaves one, and the resumed run evaluates that step again."""
+        path = self.out / "eval.csv"
+        if not path.is_file():
+            return
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            rows, fields = list(reader), reader.fieldnames or []
+        kept = [row for row in rows if int(row["env_step"]) <= env_step]
+        if len(kept) == len(rows):
+            return
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(kept)
+        os.replace(tmp, path)
 
 
 def _summary_writer(logdir: Path) -> Any:

@@ -277,6 +277,23 @@ def test_resume_without_state_or_with_another_model_is_refused(tmp_path: Path) -
     Trainer(tiny(tmp_path, steps=200), progress=False).run()
     with pytest.raises(ValueError, match=r"trained with hidden_dim=16, this run asks for 32"):
         Trainer(tiny(tmp_path, hidden_dim=32), resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"trained with inverse_dynamics=False, this run asks "
+                                         r"for True"):
+        Trainer(tiny(tmp_path, inverse_dynamics=True), resume=True, progress=False)
+
+
+def test_resume_drops_eval_rows_newer_than_its_state(tmp_path: Path) -> None:
+    """A kill after appending a row to eval.csv but before saving the state would leave a row
+    that the resumed run writes again."""
+    Trainer(tiny(tmp_path, steps=200), progress=False).run()
+    with open(tmp_path / "eval.csv", "a") as f:
+        f.write("300,-1234.0,1,9.9\n")  # appended, then killed before the state was saved
+    resumed = Trainer(tiny(tmp_path, steps=400), resume=True, progress=False)
+    assert resumed.env_step == 200
+    assert [int(r["env_step"]) for r in read_eval_csv(tmp_path)] == [200]
+    resumed.run()
+    assert [int(r["env_step"]) for r in read_eval_csv(tmp_path)] == [200, 400]
+    assert not list(tmp_path.glob(".*.tmp"))
 
 
 # ------------------------------------------------------------------------ atomic writes
