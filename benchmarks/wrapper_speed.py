@@ -75,12 +75,13 @@ def machine() -> str:
         f"cpu: {cpu} ({os.cpu_count()} logical cores, load average {' '.join(load)})\n"
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
         f"numpy {np.__version__}, gymnasium {gym.__version__}, python {sys.version.split()[0]}\n"
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}\n"
         f"git revision: {rev}"
     )
 
 
 def time_steps(env: gym.Env, actions: np.ndarray, warmup: int) -> list[float]:
-    """Seconds per ``env.step``; resets (untimed) when an episode ends."""
+    """Seconds per ``env.step`` over a block of steps; resets (untimed) when an episode ends."""
     env.reset(seed=0)
     times = []
     for i, action in enumerate(actions):
@@ -94,11 +95,38 @@ def time_steps(env: gym.Env, actions: np.ndarray, warmup: int) -> list[float]:
     return times
 
 
+def time_paired_steps(
+    raw: gym.Env, wrapped: gym.Env, actions: np.ndarray, warmup: int
+) -> tuple[list[float], list[float]]:
+    """Seconds per ``step`` of two envs stepped in turn with the same actions.
+
+    Interleaving the two, step by step, gives both the same machine load, which matters on a
+    shared CPU; resets (untimed) happen when an episode ends.
+    """
+    raw.reset(seed=0)
+    wrapped.reset(seed=0)
+    raw_t, wrap_t = [], []
+    for i, action in enumerate(actions):
+        t0 = time.perf_counter()
+        _, _, term_r, trunc_r, _ = raw.step(action)
+        t1 = time.perf_counter()
+        _, _, term_w, trunc_w, _ = wrapped.step(action)
+        t2 = time.perf_counter()
+        if i >= warmup:
+            raw_t.append(t1 - t0)
+            wrap_t.append(t2 - t1)
+        if term_r or trunc_r:
+            raw.reset()
+        if term_w or trunc_w:
+            wrapped.reset()
+    return raw_t, wrap_t
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="timed steps per variant")
     parser.add_argument("--warmup", type=int, default=200, help="untimed steps first")
-    parser.add_argument("--repeats", type=int, default=3, help="alternating raw/wrapped runs")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of --steps paired steps")
     parser.add_argument("--batch", type=int, default=1024, help="observations per batch")
     parser.add_argument("--num-envs", type=int, default=16, help="envs in the SyncVectorEnv")
     args = parser.parse_args()
@@ -119,22 +147,36 @@ def main() -> None:
         )
     print(f"env: {ENV_ID}, model: obs {spec.shape[0]} -> 512 -> 512 -> 50")
 
-    # 1. Single env: raw vs wrapped step, alternated so that both see the same machine load.
+    # 1. Single env, raw vs wrapped step, measured two ways: in alternating blocks of --steps
+    # (each env keeps its data in cache, as when nothing else runs between steps), and
+    # interleaved step by step (each step finds the other env's data in cache, closer to a
+    # training loop, and both see the same machine load).
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (args.warmup + args.steps, *env.action_space.shape))
-    raw_t: list[float] = []
-    wrap_t: list[float] = []
-    for _ in range(args.repeats):
-        raw_t += time_steps(env, actions, args.warmup)
-        wrap_t += time_steps(wrapped, actions, args.warmup)
-    raw_med, wrap_med = statistics.median(raw_t) * 1e6, statistics.median(wrap_t) * 1e6
-    raw_mean, wrap_mean = statistics.fmean(raw_t) * 1e6, statistics.fmean(wrap_t) * 1e6
-    added = wrap_med - raw_med
-    print(f"\n[single env] {args.repeats} x {args.steps} timed steps each")
-    print(f"env.step alone        : median {raw_med:8.1f} us   mean {raw_mean:8.1f} us")
-    print(f"wrapped env.step      : median {wrap_med:8.1f} us   mean {wrap_mean:8.1f} us")
-    print(f"added by the wrapper  : median {added:8.1f} us   mean {wrap_mean - raw_mean:8.1f} us"
-          f"   (target < {TARGET_STEP_US:.0f} us: {'met' if added < TARGET_STEP_US else 'MISSED'})")
+    print(f"\n[single env] {args.repeats} x {args.steps} timed steps per variant")
+    added_by_mode = {}
+    for mode in ("blocks", "interleaved"):
+        raw_t: list[float] = []
+        wrap_t: list[float] = []
+        for _ in range(args.repeats):
+            if mode == "blocks":
+                raw_t += time_steps(env, actions, args.warmup)
+                wrap_t += time_steps(wrapped, actions, args.warmup)
+            else:
+                r, w = time_paired_steps(env, wrapped, actions, args.warmup)
+                raw_t += r
+                wrap_t += w
+        raw_med, wrap_med = statistics.median(raw_t) * 1e6, statistics.median(wrap_t) * 1e6
+        raw_mean, wrap_mean = statistics.fmean(raw_t) * 1e6, statistics.fmean(wrap_t) * 1e6
+        added = added_by_mode[mode] = wrap_med - raw_med
+        print(f"{mode}:")
+        print(f"  env.step alone      : median {raw_med:8.1f} us   mean {raw_mean:8.1f} us")
+        print(f"  wrapped env.step    : median {wrap_med:8.1f} us   mean {wrap_mean:8.1f} us")
+        print(f"  added by the wrapper: median {added:8.1f} us   "
+              f"mean {wrap_mean - raw_mean:8.1f} us")
+    worst = max(added_by_mode.values())
+    print(f"added per step, worse of the two medians: {worst:.1f} us "
+          f"(target < {TARGET_STEP_US:.0f} us: {'met' if worst < TARGET_STEP_US else 'MISSED'})")
 
     # The encoder call alone, on one real observation.
     obs, _ = env.reset(seed=0)
