@@ -359,7 +359,7 @@ class NaNRewardEnv(FakeEnv):
 
     def __init__(self, nan_after: int = 150) -> None:
         super().__init__(spaces.Box(-1.0, 1.0, (3,), np.float32), episode_length=50,
-                         end="truncated")
+                         end="truncated", obs_fn=lambda t: np.full(3, np.sin(t), np.float32))
         self.nan_after = nan_after
 
     def step(self, action: Any) -> Any:
