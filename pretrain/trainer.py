@@ -137,9 +137,8 @@ class Trainer:
     def _policy_action(self, obs: Any, *, explore: bool) -> np.ndarray:
         """Normalised action in ``[-1, 1]`` from the agent or the planner."""
         if self.planner is not None:
-            if explore:
-                return self.planner.act_normalized(obs, deterministic=False)
-            return self.planner.act_normalized(obs, deterministic=True)
+            action = self.planner.act(obs, deterministic=not explore)
+            return 2.0 * (action - self.action_low) / (self.action_high - self.action_low) - 1.0
         std = self.std() if explore else 0.0
         a = self.agent.act(self._obs_tensor(obs), std=std, generator=self.generator)
         return a.cpu().numpy()
