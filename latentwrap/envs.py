@@ -15,7 +15,6 @@ Example:
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -254,18 +253,26 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.repeat = int(repeat)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Steps ``repeat`` times (fewer if the episode ends); ``info["env_steps"]`` says how
+        many were taken."""
         total = 0.0
-        for _ in range(self.repeat):
+        for taken in range(1, self.repeat + 1):
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)
             if terminated or truncated:
                 break
+        info = {**info, "env_steps": taken}
         return obs, total, terminated, truncated, info
 
 
 def _register_dm_control(env_id: str) -> None:
     if env_id.startswith("dm_control/"):
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        # `import shimmy` imports dm_control, which fixes its GL backend from MUJOCO_GL and, with
+        # EGL, loads Mesa right away: choose the backend (egl, else osmesa) and import torch's
+        # compiler stack (triton) before that; see latentwrap.pixels for why.
+        from latentwrap.pixels import prepare_rendering
+
+        prepare_rendering()
         import shimmy  # noqa: F401  (registers the dm_control/ namespace)
 
 
