@@ -160,6 +160,16 @@ def test_action_repeat_is_applied_under_the_pixel_wrappers() -> None:
     assert [int(obs[3 * i, 0, 0]) for i in range(3)] == [0, 0, 30]
 
 
+@pytest.mark.xfail(strict=True, reason="make_env wraps ActionRepeat OUTSIDE the pixel wrappers, "
+                   "so stacks hold consecutive env steps; it should pass action_repeat to "
+                   "make_pixel_env instead (then remove this marker)")
+def test_make_env_stacks_frames_one_agent_step_apart() -> None:
+    env = make_env(FRAMES_ID, action_repeat=3, pixels={"size": 4, "frame_stack": 3})
+    env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert [int(obs[3 * i, 0, 0]) for i in range(3)] == [0, 0, 30]
+
+
 def test_resize_frame_is_an_area_mean() -> None:
     frame = np.arange(6 * 6 * 3, dtype=np.uint8).reshape(6, 6, 3)
     out = resize_frame(frame, 3, 2)
