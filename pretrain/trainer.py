@@ -161,6 +161,7 @@ class Trainer:
         seed_agent_steps = 0
         metrics: dict[str, float] = {}
         start = time.time()
+        next_eval = (self.env_step // cfg.eval_every + 1) * cfg.eval_every
         try:
             obs, ep_return, done = None, 0.0, True
             while self.env_step < cfg.steps and not self._stop:
@@ -177,13 +178,14 @@ class Trainer:
                 else:
                     action = self._policy_action(obs, explore=True)
                 action = action.astype(np.float32)
-                obs, reward, terminated, truncated, _ = self.env.step(self._to_env(action))
+                obs, reward, terminated, truncated, info = self.env.step(self._to_env(action))
                 self.buffer.add(action, float(reward), self.spec.flatten(obs),
                                 bool(terminated), bool(truncated))
                 ep_return += float(reward)
                 self.agent_step += 1
-                self.env_step += cfg.action_repeat
-                bar.update(cfg.action_repeat)
+                taken = int(info.get("env_steps", cfg.action_repeat))  # fewer at an episode end
+                self.env_step += taken
+                bar.update(taken)
                 done = bool(terminated or truncated)
 
                 if not seeding and self.agent_step % cfg.update_every == 0:
@@ -207,8 +209,9 @@ class Trainer:
                     self.episode += 1
                     writer.add_scalar("train/episode_return", ep_return, self.env_step)
                     bar.set_postfix(ret=f"{ep_return:.0f}", refresh=False)
-                if self.env_step % cfg.eval_every < cfg.action_repeat or self.env_step >= cfg.steps:
+                if self.env_step >= next_eval or self.env_step >= cfg.steps:
                     self._evaluate_and_save(writer, time.time() - start)
+                    next_eval = (self.env_step // cfg.eval_every + 1) * cfg.eval_every
             saved = self.eval_rows and self.eval_rows[-1]["env_step"] == self.env_step
             if self._stop and not saved:
                 self._save()  # interrupted between evaluations: keep the progress
