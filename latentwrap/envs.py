@@ -255,10 +255,11 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Steps ``repeat`` times (fewer if the episode ends); ``info["env_steps"]`` says how
         many were taken."""
-        total = 0.0
-        for taken in range(1, self.repeat + 1):
+        total, taken = 0.0, 0
+        while taken < self.repeat:
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)
+            taken += 1
             if terminated or truncated:
                 break
         info = {**info, "env_steps": taken}
@@ -314,9 +315,10 @@ def make_env(
                 "latentwrap does not include; use a state checkpoint (no pixel settings)"
             ) from exc
 
-        env = make_pixel_env(env_id, **pixels, **kwargs)
-    else:
-        env = gym.make(env_id, **kwargs)
+        # the repeat goes under the pixel wrappers: one render per agent step, and stacked
+        # frames one agent step apart, as the replay buffer stacks them
+        return make_pixel_env(env_id, action_repeat=action_repeat, **pixels, **kwargs)
+    env = gym.make(env_id, **kwargs)
     try:
         require_box_actions(env.action_space, f"env {env_id!r}")
     except (TypeError, ValueError):

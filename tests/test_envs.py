@@ -142,7 +142,7 @@ def test_action_repeat_sums_rewards() -> None:
     obs, reward, terminated, truncated, info = env.step(action)
     assert inner.total_steps == 3
     assert reward == 1.0 + 2.0 + 3.0  # FakeEnv's reward is the step number
-    assert not terminated and not truncated and info == {"t": 3}
+    assert not terminated and not truncated and info == {"t": 3, "env_steps": 3}
     np.testing.assert_array_equal(obs["velocity"], dict_obs(inner.observation_space, 3)["velocity"])
     assert all(a is action for a in inner.actions)  # the same action each time
     _, reward, *_ = env.step(action)
@@ -158,7 +158,7 @@ def test_action_repeat_stops_at_the_end_of_an_episode(end: str) -> None:
     assert (reward, terminated, truncated) == (10.0, False, False)
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
     assert inner.total_steps == 5  # stopped after 1 of 4 repeats, not 8 steps
-    assert reward == 5.0 and info == {"t": 5}
+    assert reward == 5.0 and info == {"t": 5, "env_steps": 1}
     assert (terminated, truncated) == (end == "terminated", end == "truncated")
 
 

@@ -160,9 +160,6 @@ def test_action_repeat_is_applied_under_the_pixel_wrappers() -> None:
     assert [int(obs[3 * i, 0, 0]) for i in range(3)] == [0, 0, 30]
 
 
-@pytest.mark.xfail(strict=True, reason="make_env wraps ActionRepeat OUTSIDE the pixel wrappers, "
-                   "so stacks hold consecutive env steps; it should pass action_repeat to "
-                   "make_pixel_env instead (then remove this marker)")
 def test_make_env_stacks_frames_one_agent_step_apart() -> None:
     env = make_env(FRAMES_ID, action_repeat=3, pixels={"size": 4, "frame_stack": 3})
     env.reset(seed=0)
