@@ -83,6 +83,9 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
     p.add_argument("--eval-every", default=None, type=_count, help="env steps between evals")
     p.add_argument("--eval-episodes", default=None, type=int, help="episodes per evaluation")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the updates")
+    p.add_argument("--pixels", action="store_true",
+                   help="learn from rendered frames (set image_size, frame_stack, camera_id, "
+                        "inverse_dynamics with --set)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -109,7 +112,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
               "seed": args.seed, "out": args.out, "mode": args.mode, "device": args.device,
               "threads": args.threads,
               "eval_every": args.eval_every,
-              "eval_episodes": args.eval_episodes, "bf16": True if args.bf16 else None}
+              "eval_episodes": args.eval_episodes, "bf16": True if args.bf16 else None,
+              "pixels": True if args.pixels else None}
     values.update({k: v for k, v in direct.items() if v is not None})
     return Config(**values), args.resume, not args.no_progress
 

@@ -33,6 +33,8 @@ _MEDIUM = {
     "finger-turn_hard", "fish-swim", "fish-upright", "hopper-hop", "quadruped-walk",
     "quadruped-run", "reacher-easy", "reacher-hard", "walker-run",
 }
+#: MPPI settings for pixel inputs (the paper's Appendix A).
+PIXEL_PLANNER = {"population": 1000, "elites": 100, "iterations": 10}
 #: Planning (TCRL-dynamics) action repeat by DMC domain; the paper's table.
 DYNAMICS_ACTION_REPEAT = {
     "dog": 2, "walker": 2, "finger": 2, "reacher": 4, "quadruped": 4, "cheetah": 4,
@@ -131,6 +133,14 @@ class Config:
     """Episodes per evaluation, acting with the mean action (greedy plan in dynamics mode)."""
     bf16: bool = False
     """Run the updates' matrix products in bfloat16 autocast (opt-in; fp32 by default)."""
+    pixels: bool = False
+    """Learn from rendered frames (CNN over stacked RGB frames, random-shift augmentation)."""
+    image_size: int = 64
+    """Frame height and width in pixels (with ``pixels``)."""
+    frame_stack: int = 3
+    """Frames stacked per observation (with ``pixels``)."""
+    camera_id: int = 0
+    """DMC camera rendered (with ``pixels``)."""
     planner: dict[str, Any] = field(default_factory=dict)
     """MPPIController overrides for dynamics mode (horizon, population, elites, iterations...)."""
 
@@ -152,7 +162,11 @@ class Config:
                 repeat = DYNAMICS_ACTION_REPEAT.get(task.split("-")[0], 2)
             else:
                 repeat = 2
-        cfg = dataclasses.replace(self, preset=preset, action_repeat=repeat, **filled)
+        planner = dict(self.planner)
+        if self.pixels:  # the paper's pixel planning settings (Appendix A)
+            planner = {**PIXEL_PLANNER, **planner}
+        cfg = dataclasses.replace(self, preset=preset, action_repeat=repeat, planner=planner,
+                                  **filled)
         cfg.validate()
         return cfg
 
@@ -191,6 +205,13 @@ class Config:
                 raise ValueError(f"{name} must be in {interval}, got {value}")
         if self.loss not in ("cosine", "mse"):
             raise ValueError(f"loss must be 'cosine' or 'mse', got {self.loss!r}")
+
+    def pixel_settings(self) -> dict[str, int]:
+        """The pixel settings a checkpoint records (empty for state inputs)."""
+        if not self.pixels:
+            return {}
+        return {"size": self.image_size, "frame_stack": self.frame_stack,
+                "camera_id": self.camera_id}
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable copy."""

@@ -35,6 +35,7 @@ import torch
 from latentwrap.checkpoint import Checkpoint, save_checkpoint
 from latentwrap.envs import ObservationSpec, make_env, resolve_device
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
+from pretrain.augment import random_shift
 from pretrain.buffer import ReplayBuffer
 from pretrain.config import Config
 from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state
@@ -65,9 +66,12 @@ class Trainer:
         torch.manual_seed(cfg.seed)
 
         # Envs: one for data, one for evaluation.
-        self.env = make_env(cfg.env, action_repeat=cfg.action_repeat)
-        self.eval_env = make_env(cfg.env, action_repeat=cfg.action_repeat)
+        pixels = cfg.pixel_settings() or None
+        self.env = make_env(cfg.env, action_repeat=cfg.action_repeat, pixels=pixels)
+        self.eval_env = make_env(cfg.env, action_repeat=cfg.action_repeat, pixels=pixels)
         self.spec = ObservationSpec.from_space(self.env.observation_space)
+        # pixels: the buffer stores each frame once and rebuilds the stacks itself
+        self.frame_channels = self.spec.shape[0] // cfg.frame_stack if cfg.pixels else 0
         space = self.env.action_space
         self.action_low = np.asarray(space.low, dtype=np.float32)
         self.action_high = np.asarray(space.high, dtype=np.float32)
@@ -80,11 +84,17 @@ class Trainer:
             reward_coef=cfg.reward_coef, loss=cfg.loss, tau=cfg.tau, gamma=cfg.gamma,
             std_clip=cfg.std_clip, inverse_dynamics=cfg.inverse_dynamics,
             policy=cfg.mode == "ddpg", bf16=cfg.bf16, device=self.device,
+            augment=random_shift if cfg.pixels else None,
         )
         capacity = max(1024, math.ceil(cfg.steps / cfg.action_repeat) + 16)
+        stored_shape = self.spec.shape
+        if cfg.pixels:
+            stored_shape = (self.frame_channels, *self.spec.shape[1:])
         self.buffer = ReplayBuffer(
-            self.spec.shape, action_dim, horizon=cfg.horizon, n_step=cfg.n_step,
+            stored_shape, action_dim, horizon=cfg.horizon, n_step=cfg.n_step,
             gamma=cfg.gamma, capacity=capacity, device=self.device,
+            obs_dtype=torch.uint8 if cfg.pixels else torch.float32,
+            frame_stack=cfg.frame_stack if cfg.pixels else 1,
         )
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.np_random = np.random.default_rng(cfg.seed)
@@ -111,6 +121,11 @@ class Trainer:
     def _obs_tensor(self, obs: Any) -> torch.Tensor:
         return torch.from_numpy(self.spec.flatten(obs)).to(self.device)
 
+    def _stored(self, obs: Any) -> np.ndarray:
+        """What the buffer keeps of an observation: the flat state, or the newest frame."""
+        flat = self.spec.flatten(obs)
+        return flat[-self.frame_channels:] if self.frame_channels else flat
+
     def _to_env(self, action: np.ndarray) -> np.ndarray:
         return self.action_low + (action + 1.0) * 0.5 * (self.action_high - self.action_low)
 
@@ -124,7 +139,7 @@ class Trainer:
             "action_space": {"shape": list(self.env.action_space.shape),
                              "low": self.action_low.tolist(), "high": self.action_high.tolist()},
             "env": {"id": self.cfg.env, "action_repeat": self.cfg.action_repeat, "kwargs": {}},
-            "pixels": {},
+            "pixels": self.cfg.pixel_settings(),
             "model": self.agent.model.config(),
             "training": {"env_steps": self.env_step},
         }
@@ -167,7 +182,7 @@ class Trainer:
             while self.env_step < cfg.steps and not self._stop:
                 if done:
                     obs, _ = self.env.reset(seed=cfg.seed * _EPISODE_SEED_STRIDE + self.episode)
-                    self.buffer.start_episode(self.spec.flatten(obs))
+                    self.buffer.start_episode(self._stored(obs))
                     if self.planner is not None:
                         self.planner.reset()
                     ep_return, done = 0.0, False
@@ -179,7 +194,7 @@ class Trainer:
                     action = self._policy_action(obs, explore=True)
                 action = action.astype(np.float32)
                 obs, reward, terminated, truncated, info = self.env.step(self._to_env(action))
-                self.buffer.add(action, float(reward), self.spec.flatten(obs),
+                self.buffer.add(action, float(reward), self._stored(obs),
                                 bool(terminated), bool(truncated))
                 ep_return += float(reward)
                 self.agent_step += 1
@@ -295,7 +310,7 @@ class Trainer:
             self.out, self.agent.model, observation_space=self.spec,
             action_space=self.env.action_space, env_id=self.cfg.env,
             action_repeat=self.cfg.action_repeat, env_steps=self.env_step,
-            eval_return=self.last_eval, tensors=extra,
+            eval_return=self.last_eval, tensors=extra, pixels=self.cfg.pixel_settings(),
             training={"seed": self.cfg.seed, "mode": self.cfg.mode,
                       "config": self.cfg.to_dict()},
         )
@@ -307,7 +322,7 @@ class Trainer:
                                     "run without --resume")
         tensors, meta = load_state(path)
         saved = meta["config"]
-        for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim",
+        for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim", "pixels",
                     "inverse_dynamics"):
             if saved[key] != getattr(self.cfg, key):
                 raise ValueError(f"cannot resume {self.out}: it was trained with {key}="
