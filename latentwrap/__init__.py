@@ -9,6 +9,7 @@ Example:
 from latentwrap.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from latentwrap.envs import ActionRepeat, ObservationSpec, make_env, make_env_from_checkpoint
 from latentwrap.model import WorldModel, consistency_loss
+from latentwrap.mppi import MPPIController
 from latentwrap.wrappers import LatentObservationVectorWrapper, LatentObservationWrapper
 
 __version__ = "0.1.0"
@@ -19,6 +20,7 @@ __all__ = [
     "CheckpointError",
     "LatentObservationVectorWrapper",
     "LatentObservationWrapper",
+    "MPPIController",
     "ObservationSpec",
     "WorldModel",
     "consistency_loss",

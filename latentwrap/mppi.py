@@ -425,13 +425,10 @@ class MPPIController:
                 + "; pass actor= and critic= callables, use a checkpoint trained with the DDPG "
                 "agent, or set policy_guidance=False (planning only)"
             )
-        given = [n for n, fn in (("actor", actor), ("critic", critic)) if fn is not None]
-        raise ValueError(
-            "policy_guidance=True: the checkpoint holds 'actor.*' and 'critic.*' tensors, but "
-            "building those modules from a checkpoint is not supported yet"
-            + (f" (only {given[0]} was given)" if given else "")
-            + "; pass both actor= (z -> action) and critic= ((z, a) -> (q1, q2)) callables"
-        )
+        from latentwrap.policy import load_policy
+
+        stored_actor, stored_critic = load_policy(self.checkpoint)
+        return actor or stored_actor, critic or stored_critic
 
     def _allocate(self, n: int) -> None:
         """(Re)allocates the planner state for ``n`` envs, none of which has a plan yet."""

@@ -22,7 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from latentwrap.model import WorldModel, consistency_loss, mlp, orthogonal_init_
+from latentwrap.model import WorldModel, consistency_loss
+from latentwrap.policy import Actor, Critic
 
 __all__ = ["Actor", "Critic", "Agent", "NonFiniteLossError", "linear_schedule"]
 
@@ -40,40 +41,6 @@ def linear_schedule(init: float, final: float, duration: int, step: int) -> floa
     """
     mix = min(max(step / max(duration, 1), 0.0), 1.0)
     return init + mix * (final - init)
-
-
-def _trunk(in_dim: int, width: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width), nn.Tanh())
-
-
-class Actor(nn.Module):
-    """``z -> tanh(mean action)``: ``Linear -> LayerNorm -> Tanh``, then an ELU MLP."""
-
-    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
-        super().__init__()
-        self.trunk = _trunk(latent_dim, hidden_dim)
-        self.head = mlp(hidden_dim, (hidden_dim,), action_dim)
-        self.apply(orthogonal_init_)
-
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        """Mean action in ``[-1, 1]``."""
-        return torch.tanh(self.head(self.trunk(z)))
-
-
-class Critic(nn.Module):
-    """Twin Q heads over a shared ``Linear -> LayerNorm -> Tanh`` layer of ``concat(z, a)``."""
-
-    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
-        super().__init__()
-        self.trunk = _trunk(latent_dim + action_dim, hidden_dim)
-        self.q1 = mlp(hidden_dim, (hidden_dim,), 1)
-        self.q2 = mlp(hidden_dim, (hidden_dim,), 1)
-        self.apply(orthogonal_init_)
-
-    def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(q1, q2)``, each of shape ``z.shape[:-1]``."""
-        h = self.trunk(torch.cat([z, a], dim=-1))
-        return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
 
 
 class Agent:

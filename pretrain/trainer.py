@@ -98,6 +98,9 @@ class Trainer:
         )
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.np_random = np.random.default_rng(cfg.seed)
+        self.env_step = 0
+        self.agent_step = 0
+        self.episode = 0
         self.planner = None
         if cfg.mode == "dynamics":
             from latentwrap.mppi import MPPIController
@@ -105,9 +108,6 @@ class Trainer:
             self.planner = MPPIController(self._live_checkpoint(), device=self.device,
                                           seed=cfg.seed, **cfg.planner)
 
-        self.env_step = 0
-        self.agent_step = 0
-        self.episode = 0
         self.last_eval: float | None = None
         self.eval_rows: list[dict[str, Any]] = []
         #: ``(env_step, metrics)`` of one update per 100 agent steps (what TensorBoard gets),

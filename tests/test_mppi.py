@@ -411,7 +411,7 @@ def test_policy_guidance_errors(pendulum_ckpt, tmp_path, pendulum):
         MPPIController(pendulum_ckpt, policy_guidance=True, actor=lambda z: z, critic=3)
     held = save(tmp_path, pendulum_ckpt.model, pendulum,
                 tensors={"actor.w": torch.zeros(2), "critic.w": torch.zeros(2)})
-    with pytest.raises(ValueError, match="not supported yet.*pass both actor="):
+    with pytest.raises(ValueError, match="actor/critic tensors do not match"):
         MPPIController(held, policy_guidance=True)
 
 
@@ -505,3 +505,23 @@ def test_wrong_observation_shape(pendulum_ckpt):
         planner.act(np.zeros((2, 2), np.float32))
     with pytest.raises(ValueError, match="episode_start has 1 entries for 2"):
         planner.predict(np.zeros((2, 3), np.float32), episode_start=np.array([True]))
+
+
+def test_policy_guidance_uses_the_actor_and_critic_a_ddpg_run_stored(tmp_path) -> None:
+    from latentwrap.policy import load_policy
+    from pretrain.config import Config
+    from pretrain.trainer import Trainer
+
+    cfg = Config(env="Pendulum-v1", steps=100, eval_every=100, eval_episodes=1, seed_episodes=0,
+                 batch_size=8, hidden_dim=16, out=str(tmp_path))
+    Trainer(cfg, progress=False).run()
+    ckpt = load_checkpoint(tmp_path)
+    actor, critic = load_policy(ckpt)
+    z = ckpt.model.encode(torch.zeros(1, 3))
+    trained = {k[len("actor."):]: v for k, v in ckpt.tensors.items() if k.startswith("actor.")}
+    assert all(torch.equal(actor.state_dict()[k], v) for k, v in trained.items())
+    assert critic(z, actor(z))[0].shape == (1,)
+    guided = MPPIController(ckpt, policy_guidance=True, population=16, elites=4, iterations=2,
+                            horizon=3, seed=0)
+    action = guided.act(np.zeros(3, dtype=np.float32))
+    assert action.shape == (1,) and np.all(np.abs(action) <= 2.0)

@@ -1,0 +1,89 @@
+"""The DDPG actor and twin critic that act on latents, and loading them from a checkpoint.
+
+The pretraining pipeline trains them (``pretrain/agent.py``); the library keeps their definition
+so a checkpoint's ``actor.*`` / ``critic.*`` tensors can be used without ``pretrain`` (policy
+guidance of :class:`latentwrap.mppi.MPPIController`).
+
+Example:
+    >>> import torch
+    >>> actor, critic = Actor(8, 2, hidden_dim=16), Critic(8, 2, hidden_dim=16)
+    >>> z = torch.zeros(3, 8)
+    >>> tuple(actor(z).shape), tuple(critic(z, actor(z))[0].shape)
+    ((3, 2), (3,))
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from latentwrap.model import mlp, orthogonal_init_
+
+__all__ = ["Actor", "Critic", "load_policy"]
+
+
+def _trunk(in_dim: int, width: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width), nn.Tanh())
+
+
+class Actor(nn.Module):
+    """``z -> tanh(mean action)``: ``Linear -> LayerNorm -> Tanh``, then an ELU MLP."""
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
+        super().__init__()
+        self.trunk = _trunk(latent_dim, hidden_dim)
+        self.head = mlp(hidden_dim, (hidden_dim,), action_dim)
+        self.apply(orthogonal_init_)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Mean action in ``[-1, 1]``."""
+        return torch.tanh(self.head(self.trunk(z)))
+
+
+class Critic(nn.Module):
+    """Twin Q heads over a shared ``Linear -> LayerNorm -> Tanh`` layer of ``concat(z, a)``."""
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
+        super().__init__()
+        self.trunk = _trunk(latent_dim + action_dim, hidden_dim)
+        self.q1 = mlp(hidden_dim, (hidden_dim,), 1)
+        self.q2 = mlp(hidden_dim, (hidden_dim,), 1)
+        self.apply(orthogonal_init_)
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(q1, q2)``, each of shape ``z.shape[:-1]``."""
+        h = self.trunk(torch.cat([z, a], dim=-1))
+        return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
+
+
+def load_policy(ckpt) -> tuple[Actor, Critic]:
+    """The actor and critic stored in a checkpoint, in eval mode, on the checkpoint's device.
+
+    Args:
+        ckpt: A loaded :class:`latentwrap.checkpoint.Checkpoint` (or a path).
+
+    Raises:
+        ValueError: If the checkpoint holds no ``actor.*`` or ``critic.*`` tensors.
+    """
+    from latentwrap.checkpoint import Checkpoint, load_checkpoint
+
+    ckpt = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
+    parts = {}
+    for name in ("actor", "critic"):
+        prefix = name + "."
+        state = {k[len(prefix):]: v for k, v in ckpt.tensors.items() if k.startswith(prefix)}
+        if not state:
+            raise ValueError(f"the checkpoint holds no '{prefix}*' tensors; it was not trained "
+                             "with the DDPG agent (python -m pretrain --mode ddpg)")
+        parts[name] = state
+    latent, action = ckpt.model.latent_dim, ckpt.model.action_dim
+    try:
+        hidden = int(parts["actor"]["trunk.0.weight"].shape[0])
+        actor, critic = Actor(latent, action, hidden), Critic(latent, action, hidden)
+        actor.load_state_dict(parts["actor"])
+        critic.load_state_dict(parts["critic"])
+    except (KeyError, RuntimeError) as exc:
+        raise ValueError(f"the checkpoint's actor/critic tensors do not match latentwrap's "
+                         f"Actor/Critic ({exc}); was it written by another tool?") from exc
+    device = next(ckpt.model.parameters()).device
+    return actor.to(device).eval(), critic.to(device).eval()
