@@ -13,29 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import torch
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
-    except (OSError, StopIteration):
-        return platform.machine()
-
-
-def _git_rev() -> str:
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                         check=False)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True, check=False).stdout.strip()
-    return out.stdout.strip() + ("-dirty" if dirty else "")
+from provenance import cpu_model, git_revision
 
 
 def main() -> int:
@@ -65,7 +49,7 @@ def main() -> int:
     provenance = {
         "command": " ".join(["python", "benchmarks/learning.py", *sys.argv[1:]]),
         "pretrain_command": " ".join(["python", *cmd[1:]]),
-        "git_revision": _git_rev(), "machine": _cpu(), "cores": torch.get_num_threads(),
+        "git_revision": git_revision(), "machine": cpu_model(), "cores": torch.get_num_threads(),
         "torch": torch.__version__, "started": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     dest.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,7 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 import torch
+from provenance import describe
 
 from latentwrap.checkpoint import save_checkpoint
 from latentwrap.model import WorldModel
@@ -93,7 +94,8 @@ def main() -> None:
             iterations=args.iterations, device=args.device, seed=0,
         )
     device = planner.device
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {device}")
+    print(describe())
+    print(f"device {device}")
     print(
         f"settings: obs {args.obs_dim}, action {args.act_dim}, latent {args.latent_dim}, hidden "
         f"{args.hidden}x{args.hidden}, horizon {args.horizon}, population {args.population}, "

@@ -13,11 +13,11 @@ not change the cost) and times ``Agent.update`` on its batches. The last line pr
 from __future__ import annotations
 
 import argparse
-import subprocess
 import time
 
 import numpy as np
 import torch
+from provenance import describe
 
 from latentwrap.pixels import gl_backend, make_pixel_env
 from pretrain.agent import Agent
@@ -57,12 +57,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
 
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=False).stdout.strip()
-    except OSError:
-        rev = "?"
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, git {rev}")
+    print(describe())
 
     # Rendering.
     for size in args.sizes:

@@ -10,12 +10,11 @@ The last line printed is ``updates/s X``.
 from __future__ import annotations
 
 import argparse
-import platform
-import subprocess
 import time
 
 import numpy as np
 import torch
+from provenance import describe
 
 from pretrain.agent import Agent
 from pretrain.buffer import ReplayBuffer
@@ -83,19 +82,7 @@ def main() -> None:
     flops = update_flops(args.obs_dim, args.act_dim, args.latent_dim, args.hidden, args.batch,
                          args.horizon)
     median = float(np.median(times))
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=False).stdout.strip()
-    except OSError:
-        rev = "?"
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
-    except (OSError, StopIteration):
-        pass
-    print(f"machine {cpu}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
-          f"git {rev}")
+    print(describe())
     print(f"shape obs {args.obs_dim} act {args.act_dim} latent {args.latent_dim} hidden "
           f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {args.bf16}")
     print(f"fp32 matmul GFLOP/s {rate:.0f}")

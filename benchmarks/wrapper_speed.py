@@ -19,18 +19,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from provenance import describe
 
 from latentwrap import (
     LatentObservationVectorWrapper,
@@ -44,40 +40,6 @@ from latentwrap import (
 ENV_ID = "dm_control/cartpole-swingup-v0"
 TARGET_STEP_US = 150.0
 TARGET_OBS_PER_S = 100_000.0
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-            cwd=Path(__file__).resolve().parent, check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, cwd=Path(__file__).resolve().parent, check=True,
-        ).stdout.strip()
-        rev += " (+ uncommitted changes)" if dirty else ""
-    except (OSError, subprocess.CalledProcessError):
-        rev = "unknown"
-    try:
-        load = Path("/proc/loadavg").read_text().split()[:3]
-    except OSError:
-        load = ["?"]
-    return (
-        f"cpu: {cpu} ({os.cpu_count()} logical cores, load average {' '.join(load)})\n"
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-        f"numpy {np.__version__}, gymnasium {gym.__version__}, python {sys.version.split()[0]}\n"
-        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}\n"
-        f"git revision: {rev}"
-    )
 
 
 def time_steps(env: gym.Env, actions: np.ndarray, warmup: int) -> list[float]:
@@ -131,7 +93,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16, help="envs in the SyncVectorEnv")
     args = parser.parse_args()
 
-    print(machine())
+    print(describe())
     env = make_env(ENV_ID)
     spec = ObservationSpec.from_space(env.observation_space)
     model = WorldModel(spec.shape, env.action_space.shape[0], latent_dim=50,
