@@ -1,6 +1,6 @@
 """Quickstart: pretrain a TCRL checkpoint on a DMC task, then wrap the env with it.
 
-    python examples/quickstart.py                  # cartpole-swingup, 20k env steps (~15 min CPU)
+    python examples/quickstart.py                  # cartpole-swingup, 20k env steps
     python examples/quickstart.py --quick          # a tiny run that only checks the plumbing
 
 It trains with ``python -m pretrain``'s machinery, wraps the rebuilt env with
