@@ -34,7 +34,6 @@ import csv
 import json
 import math
 import platform
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -45,6 +44,7 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
+from provenance import cpu_model, describe, git_revision, load_average
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -55,23 +55,6 @@ from latentwrap import LatentObservationWrapper, load_checkpoint, make_env
 
 VARIANTS = ("raw", "latent")
 FIELDS = ("variant", "seed", "env_step", "eval_return")
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
-
-
-def _git_rev() -> str:
-    def git(*args: str) -> str:
-        return subprocess.run(["git", *args], capture_output=True, text=True,
-                              check=False).stdout.strip()
-
-    dirty = git("status", "--porcelain", "--untracked-files=no")
-    return git("rev-parse", "--short", "HEAD") + ("-dirty" if dirty else "")
 
 
 def _task(env_id: str) -> str:
@@ -204,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
 
     provenance: dict[str, Any] = {
         "command": " ".join(["python", "benchmarks/sac_comparison.py", *sys.argv[1:]]),
-        "git_revision": _git_rev(), "machine": _cpu(), "cores": torch.get_num_threads(),
+        "git_revision": git_revision(), "machine": cpu_model(), "threads": args.threads,
+        "load_average_at_start": load_average(),
         "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__,
         "gymnasium": gym.__version__, "python": platform.python_version(),
         "started": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -219,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                        "latent_dim": ckpt.model.latent_dim},
         "runs": [],
     }
+    print(describe())
     print(f"SAC comparison on {args.env} (action repeat {repeat}), {args.steps} env steps, "
           f"seeds {args.seeds}; latents from {args.ckpt} ({ckpt_env}"
           f"{', transfer' if transfer else ''})", flush=True)
