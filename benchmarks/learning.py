@@ -4,7 +4,8 @@
 
 The run writes into ``results/learning/<task>/<mode>-seed<S>/``: ``eval.csv`` (``env_step``,
 ``eval_return``, ...; appended at every evaluation), ``config.json`` and ``provenance.json`` (the
-command, git revision, machine, torch version; wall time once finished). Its checkpoint, resume
+command, git revision, machine, torch version; wall time once finished; one segment per start
+or ``--resume``). Its checkpoint, resume
 state and TensorBoard logs land there too and are git-ignored. Extra arguments after ``--`` go
 to ``python -m pretrain``.
 """
@@ -46,22 +47,28 @@ def main() -> int:
            "--threads", str(args.threads), "--no-progress", *extra]
     if args.resume:
         cmd.append("--resume")
-    provenance = {
+    segment = {
         "command": " ".join(["python", "benchmarks/learning.py", *sys.argv[1:]]),
         "pretrain_command": " ".join(["python", *cmd[1:]]),
         "git_revision": git_revision(), "machine": cpu_model(), "cores": torch.get_num_threads(),
         "torch": torch.__version__, "started": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
+    # a resumed run keeps the provenance of every earlier segment
+    path = dest / "provenance.json"
+    segments = []
+    if args.resume and path.is_file():
+        old = json.loads(path.read_text())
+        segments = old.get("segments", [old])
+    segments.append(segment)
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
+    path.write_text(json.dumps({"segments": segments}, indent=2) + "\n")
     start = time.time()
     rc = subprocess.call(cmd)
-    provenance.update(wall_time_s=round(time.time() - start, 1), exit_code=rc,
-                      finished=time.strftime("%Y-%m-%d %H:%M:%S"))
-    (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
-    print(json.dumps(provenance))
+    segment.update(wall_time_s=round(time.time() - start, 1), exit_code=rc,
+                   finished=time.strftime("%Y-%m-%d %H:%M:%S"))
+    path.write_text(json.dumps({"segments": segments}, indent=2) + "\n")
+    print(json.dumps(segment))
     return rc
-
 
 if __name__ == "__main__":
     sys.exit(main())
