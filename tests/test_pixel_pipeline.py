@@ -30,3 +30,24 @@ def test_pixel_ddpg_run_writes_a_pixel_checkpoint_the_wrapper_uses(tmp_path) -> 
     env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
     z, _ = env.reset(seed=0)
     assert z.shape == (ckpt.model.latent_dim,) and np.isfinite(z).all()
+
+
+def test_pixel_dynamics_run_plans_from_pixels(tmp_path) -> None:
+    from latentwrap import MPPIController
+
+    planner = {"population": 8, "elites": 2, "iterations": 1, "horizon": 2}
+    cfg = Config(env="dm_control/cartpole-swingup-v0", mode="dynamics", pixels=True,
+                 image_size=32, steps=160, eval_every=160, eval_episodes=1, seed_episodes=0,
+                 batch_size=4, hidden_dim=16, planner=planner, out=str(tmp_path))
+    trainer = Trainer(cfg, progress=False)
+    assert cfg.resolved().planner["population"] == 8  # explicit settings beat the pixel preset
+    assert Config(pixels=True).resolved().planner == {"population": 1000, "elites": 100,
+                                                       "iterations": 10}
+    trainer.run()
+    ckpt = load_checkpoint(tmp_path)
+    env = make_env_from_checkpoint(ckpt)
+    assert env.observation_space.shape == (9, 32, 32)
+    controller = MPPIController(ckpt, seed=0, **planner)
+    obs, _ = env.reset(seed=0)
+    action = controller.act(obs)
+    assert action.shape == env.action_space.shape and np.all(np.abs(action) <= 1.0)
