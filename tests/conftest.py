@@ -140,3 +140,17 @@ def fake_dict_env() -> FakeEnv:
 def dict_checkpoint(tmp_path: Path, fake_dict_env: FakeEnv) -> tuple[Path, WorldModel]:
     """A tiny checkpoint saved in ``tmp_path`` for :func:`fake_dict_env`: (file, model)."""
     return save_for_env(tmp_path / "dict_ckpt", fake_dict_env, env_id=None)
+
+
+class NaNRewardEnv(FakeEnv):
+    """Box observations; the reward turns NaN after ``nan_after`` steps of this instance."""
+
+    def __init__(self, nan_after: int = 150) -> None:
+        super().__init__(spaces.Box(-1.0, 1.0, (3,), np.float32), episode_length=50,
+                         end="truncated", obs_fn=lambda t: np.full(3, np.sin(t), np.float32))
+        self.nan_after = nan_after
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = super().step(action)
+        reward = float("nan") if self.total_steps > self.nan_after else reward / 50.0
+        return obs, reward, terminated, truncated, info

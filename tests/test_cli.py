@@ -15,11 +15,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv
-from gymnasium import spaces
+from conftest import NaNRewardEnv
 
 from latentwrap import load_checkpoint
 from pretrain.__main__ import main, parse_args
@@ -154,20 +152,6 @@ def test_discrete_env_exits_2_with_the_space_on_stderr(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stderr
     assert "continuous Box action space, got Discrete(2)" in proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
-
-
-class NaNRewardEnv(FakeEnv):
-    """Box observations; the reward turns NaN after ``nan_after`` steps of this instance."""
-
-    def __init__(self, nan_after: int = 150) -> None:
-        super().__init__(spaces.Box(-1.0, 1.0, (3,), np.float32), episode_length=50,
-                         end="truncated", obs_fn=lambda t: np.full(3, np.sin(t), np.float32))
-        self.nan_after = nan_after
-
-    def step(self, action: Any) -> Any:
-        obs, reward, terminated, truncated, info = super().step(action)
-        reward = float("nan") if self.total_steps > self.nan_after else reward / 50.0
-        return obs, reward, terminated, truncated, info
 
 
 NAN_ID = "LatentwrapTestCLI/NaNReward-v0"

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv
+from conftest import FakeEnv, NaNRewardEnv
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
@@ -352,20 +352,6 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> No
     assert {name: digest(tmp_path / name) for name in saved} == saved
     assert [int(r["env_step"]) for r in read_eval_csv(tmp_path)] == [200]
     assert load_checkpoint(tmp_path).config["training"]["env_steps"] == 200
-
-
-class NaNRewardEnv(FakeEnv):
-    """Box observations; the reward turns NaN after ``nan_after`` steps of this instance."""
-
-    def __init__(self, nan_after: int = 150) -> None:
-        super().__init__(spaces.Box(-1.0, 1.0, (3,), np.float32), episode_length=50,
-                         end="truncated", obs_fn=lambda t: np.full(3, np.sin(t), np.float32))
-        self.nan_after = nan_after
-
-    def step(self, action: Any) -> Any:
-        obs, reward, terminated, truncated, info = super().step(action)
-        reward = float("nan") if self.total_steps > self.nan_after else reward / 50.0
-        return obs, reward, terminated, truncated, info
 
 
 NAN_ID = "LatentwrapTestTrainer/NaNReward-v0"
