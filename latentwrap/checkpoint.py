@@ -51,7 +51,8 @@ from safetensors.torch import save_file
 from latentwrap.envs import ObservationSpec, require_box_actions
 from latentwrap.model import WorldModel
 
-__all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "CheckpointError", "FORMAT_VERSION"]
+__all__ = ["Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
+           "save_checkpoint"]
 
 FORMAT_VERSION = 1
 FILENAME = "latentwrap.safetensors"
@@ -112,6 +113,61 @@ def _resolve_file(path: str | os.PathLike) -> Path:
     return path / FILENAME
 
 
+def checkpoint_config(
+    model: WorldModel,
+    *,
+    observation_space: gym.Space | ObservationSpec,
+    action_space: gym.spaces.Box,
+    env_id: str | None = None,
+    action_repeat: int = 1,
+    env_kwargs: Mapping[str, Any] | None = None,
+    pixels: Mapping[str, Any] | None = None,
+    env_steps: int = 0,
+    eval_return: float | None = None,
+    training: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The JSON config :func:`save_checkpoint` writes (arguments as there).
+
+    ``Checkpoint(model, checkpoint_config(model, ...))`` is an in-memory checkpoint around a live
+    model, e.g. for planning with the model being trained.
+
+    Raises:
+        TypeError: For a non-Box action space.
+    """
+    require_box_actions(action_space, "checkpoint_config")
+    spec = (
+        observation_space
+        if isinstance(observation_space, ObservationSpec)
+        else ObservationSpec.from_space(observation_space)
+    )
+    return {
+        "format": "latentwrap",
+        "format_version": FORMAT_VERSION,
+        "library_version": _library_version(),
+        "model": model.config(),
+        "observation": spec.to_dict(),
+        "action_space": {
+            "shape": list(action_space.shape),
+            "low": np.asarray(action_space.low, dtype=np.float64).tolist(),
+            "high": np.asarray(action_space.high, dtype=np.float64).tolist(),
+        },
+        "env": {
+            "id": env_id,
+            "action_repeat": int(action_repeat),
+            "kwargs": dict(env_kwargs or {}),
+        },
+        "pixels": dict(pixels or {}),
+        "training": {
+            "env_steps": int(env_steps),
+            # float(): a numpy float32 return is not JSON-serialisable.
+            "eval_return": None if eval_return is None else float(eval_return),
+            **(training or {}),
+        },
+        "extra": dict(extra or {}),
+    }
+
+
 def save_checkpoint(
     path: str | os.PathLike,
     model: WorldModel,
@@ -150,36 +206,11 @@ def save_checkpoint(
         TypeError: For a non-Box action space.
     """
     require_box_actions(action_space, "save_checkpoint")
-    spec = (
-        observation_space
-        if isinstance(observation_space, ObservationSpec)
-        else ObservationSpec.from_space(observation_space)
+    config = checkpoint_config(
+        model, observation_space=observation_space, action_space=action_space, env_id=env_id,
+        action_repeat=action_repeat, env_kwargs=env_kwargs, pixels=pixels, env_steps=env_steps,
+        eval_return=eval_return, training=training, extra=extra,
     )
-    config = {
-        "format": "latentwrap",
-        "format_version": FORMAT_VERSION,
-        "library_version": _library_version(),
-        "model": model.config(),
-        "observation": spec.to_dict(),
-        "action_space": {
-            "shape": list(action_space.shape),
-            "low": np.asarray(action_space.low, dtype=np.float64).tolist(),
-            "high": np.asarray(action_space.high, dtype=np.float64).tolist(),
-        },
-        "env": {
-            "id": env_id,
-            "action_repeat": int(action_repeat),
-            "kwargs": dict(env_kwargs or {}),
-        },
-        "pixels": dict(pixels or {}),
-        "training": {
-            "env_steps": int(env_steps),
-            # float(): a numpy float32 return is not JSON-serialisable.
-            "eval_return": None if eval_return is None else float(eval_return),
-            **(training or {}),
-        },
-        "extra": dict(extra or {}),
-    }
     all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     for name, value in (tensors or {}).items():
         if name.startswith("model."):

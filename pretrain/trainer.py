@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from latentwrap.checkpoint import Checkpoint, save_checkpoint
+from latentwrap.checkpoint import Checkpoint, checkpoint_config, save_checkpoint
 from latentwrap.envs import ObservationSpec, make_env, resolve_device
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
 from pretrain.augment import random_shift
@@ -131,18 +131,12 @@ class Trainer:
 
     def _live_checkpoint(self) -> Checkpoint:
         """An in-memory checkpoint around the model being trained (for the planner)."""
-        return Checkpoint(model=self.agent.model, config=self._checkpoint_config())
-
-    def _checkpoint_config(self) -> dict[str, Any]:
-        return {
-            "observation": self.spec.to_dict(),
-            "action_space": {"shape": list(self.env.action_space.shape),
-                             "low": self.action_low.tolist(), "high": self.action_high.tolist()},
-            "env": {"id": self.cfg.env, "action_repeat": self.cfg.action_repeat, "kwargs": {}},
-            "pixels": self.cfg.pixel_settings(),
-            "model": self.agent.model.config(),
-            "training": {"env_steps": self.env_step},
-        }
+        config = checkpoint_config(
+            self.agent.model, observation_space=self.spec, action_space=self.env.action_space,
+            env_id=self.cfg.env, action_repeat=self.cfg.action_repeat,
+            pixels=self.cfg.pixel_settings(),
+        )
+        return Checkpoint(model=self.agent.model, config=config)
 
     def std(self) -> float:
         """Exploration std of the DDPG policy at the current env step."""
