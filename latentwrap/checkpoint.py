@@ -51,8 +51,10 @@ from safetensors.torch import save_file
 from latentwrap.envs import ObservationSpec, require_box_actions
 from latentwrap.model import WorldModel
 
-__all__ = ["Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
-           "save_checkpoint"]
+__all__ = [
+    "Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
+    "save_checkpoint",
+]
 
 FORMAT_VERSION = 1
 FILENAME = "latentwrap.safetensors"
