@@ -315,7 +315,8 @@ class Trainer:
             raise FileNotFoundError(f"cannot resume: no {RESUME_FILE} in {self.out}; start the "
                                     "run without --resume")
         tensors, meta = load_state(path)
-        saved = meta["config"]
+        # a field an older resume state lacks had its default value then
+        saved = {**Config().to_dict(), **meta["config"]}
         for key in ("env", "mode", "action_repeat", "latent_dim", "hidden_dim", "pixels",
                     "inverse_dynamics"):
             if saved[key] != getattr(self.cfg, key):

@@ -405,3 +405,18 @@ def test_learns_pendulum(tmp_path: Path) -> None:
     state_early = [m["loss/state"] for s, m in trainer.history if s <= 2000]
     state_late = [m["loss/state"] for s, m in trainer.history if s > 6500]
     assert np.mean(state_late) < 0.5 * np.mean(state_early)
+
+
+def test_resume_accepts_a_state_written_before_a_config_field_existed(tmp_path) -> None:
+    """Resume states written by an older version lack newer Config fields (e.g. ``pixels``):
+    those take their defaults instead of failing."""
+
+    from pretrain.resume import load_state, save_state
+
+    cfg = tiny(tmp_path, steps=200, eval_every=200)
+    Trainer(cfg, progress=False).run()
+    tensors, meta = load_state(tmp_path / "resume.safetensors")
+    del meta["config"]["pixels"], meta["config"]["inverse_dynamics"]
+    save_state(tmp_path / "resume.safetensors", tensors, meta)
+    resumed = Trainer(cfg, resume=True, progress=False)
+    assert resumed.env_step == 200 and resumed.cfg.pixels is False
