@@ -1,0 +1,65 @@
+"""Diagnose a gap between a run's evaluation and its training returns, from its resume state.
+
+    python benchmarks/diagnose_eval_gap.py results/learning/cartpole-swingup/ddpg-seed2
+
+Loads the run's last resume state (nothing is written), then prints: the greedy evaluation of
+that frozen snapshot, one exploring training-env episode of the frozen snapshot, one exploring
+episode that keeps updating every ``update_every`` steps as training does, and the greedy
+evaluation after that episode. Found at revision 49fa07a: cartpole-swingup DDPG seed 2 at 60k
+env steps evaluated 212 while its training episodes returned about 850.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from pretrain.config import Config
+from pretrain.trainer import Trainer
+
+
+def episode(t: Trainer, *, update: bool) -> float:
+    """One exploring episode in the training env; with ``update``, learning as the loop does."""
+    obs, _ = t.env.reset(seed=t.cfg.seed * 1_000_003 + t.episode)
+    t.buffer.start_episode(t._stored(obs))
+    total, done, steps = 0.0, False, 0
+    while not done:
+        action = t._policy_action(obs, explore=True).astype(np.float32)
+        obs, reward, terminated, truncated, _ = t.env.step(t._to_env(action))
+        total += float(reward)
+        done = bool(terminated or truncated)
+        steps += 1
+        if update:
+            t.buffer.add(action, float(reward), t._stored(obs), bool(terminated),
+                         bool(truncated))
+            if steps % t.cfg.update_every == 0:
+                batch = t.buffer.sample(t.cfg.batch_size, generator=t.generator)
+                t.agent.update(batch, std=t.std(), generator=t.generator)
+    return total
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", help="a run directory holding config.json and resume.safetensors")
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    with open(f"{args.run}/config.json") as f:
+        cfg = Config(**json.load(f))
+    cfg.out = args.run
+    t = Trainer(cfg, resume=True, progress=False)
+    print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
+    greedy = t.evaluate(args.episodes)
+    print(f"greedy eval of the snapshot ({args.episodes} episodes): {greedy:.1f}")
+    print(f"exploring episode, snapshot frozen: {episode(t, update=False):.1f}")
+    print(f"exploring episode, updating as in training: {episode(t, update=True):.1f}")
+    print(f"greedy eval after that episode: {t.evaluate(args.episodes):.1f}")
+
+
+if __name__ == "__main__":
+    main()
