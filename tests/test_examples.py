@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,6 +22,12 @@ def run_example(script: str, *args: str, timeout: int = 180) -> str:
     return done.stdout
 
 
+def test_quickstart(tmp_path) -> None:
+    out = run_example("quickstart.py", "--out", str(tmp_path / "ckpt"))
+    assert "pretrained 2000 env steps" in out
+    assert "observation space: Box(-inf, inf, (50,), float32)" in out
+
+
 def test_sb3_on_latents(tmp_path) -> None:
     out = run_example("sb3_on_latents.py", "--out", str(tmp_path / "ckpt"))
     assert "pretrained 2000 env steps" in out
@@ -33,8 +36,6 @@ def test_sb3_on_latents(tmp_path) -> None:
     assert (tmp_path / "ckpt" / "latentwrap.safetensors").is_file()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("latentwrap.mppi") is None,
-                    reason="latentwrap.mppi (MPPIController) is not in this checkout yet")
 def test_mppi_control(tmp_path) -> None:
     out = run_example("mppi_control.py", "--out", str(tmp_path / "ckpt"))
     assert "pretrained (dynamics mode) 2000 env steps" in out
