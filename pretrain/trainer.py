@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from latentwrap.checkpoint import FILENAME as CHECKPOINT_FILE
 from latentwrap.checkpoint import Checkpoint, checkpoint_config, save_checkpoint
 from latentwrap.envs import ObservationSpec, make_env, resolve_device
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
@@ -224,6 +225,10 @@ class Trainer:
             saved = self.eval_rows and self.eval_rows[-1]["env_step"] == self.env_step
             if self._stop and not saved:
                 self._save()  # interrupted between evaluations: keep the progress
+            elif not (self.out / CHECKPOINT_FILE).is_file():
+                # e.g. a finished run resumed from a committed resume state (checkpoints are
+                # git-ignored): `--resume` at its --steps writes the checkpoint again
+                self._save_checkpoint()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -294,7 +299,10 @@ class Trainer:
         meta["counters"] = {"env_step": self.env_step, "agent_step": self.agent_step,
                             "episode": self.episode, "last_eval": self.last_eval}
         save_state(self.out / RESUME_FILE, tensors, meta)
+        self._save_checkpoint()
 
+    def _save_checkpoint(self) -> None:
+        """The library checkpoint (world model, plus actor and critic in DDPG mode)."""
         extra = {}
         if self.agent.policy:
             for name in ("actor", "critic"):

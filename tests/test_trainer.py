@@ -296,6 +296,23 @@ def test_resume_drops_eval_rows_newer_than_its_state(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+def test_resume_at_its_budget_writes_a_missing_checkpoint(tmp_path: Path) -> None:
+    """Checkpoints are git-ignored while resume states are committed: resuming a finished run
+    rebuilds the checkpoint from the resume state, without training or touching eval.csv."""
+    first = Trainer(tiny(tmp_path, steps=200), progress=False)
+    first.run()
+    (tmp_path / CKPT_FILE).unlink()
+    state_before = digest(tmp_path / RESUME_FILE)
+    again = Trainer(tiny(tmp_path, steps=200), resume=True, progress=False)
+    result = again.run()
+    assert result["env_step"] == 200 and again.agent_step == first.agent_step
+    ckpt = load_checkpoint(tmp_path)
+    assert ckpt.config["training"]["env_steps"] == 200
+    assert_state_dicts_equal(first.agent.model.state_dict(), ckpt.model.state_dict(), "model")
+    assert digest(tmp_path / RESUME_FILE) == state_before
+    assert [int(r["env_step"]) for r in read_eval_csv(tmp_path)] == [200]
+
+
 # ------------------------------------------------------------------------ atomic writes
 @pytest.mark.parametrize(("module", "victim"), [
     ("latentwrap.checkpoint", CKPT_FILE), ("pretrain.resume", RESUME_FILE),
