@@ -2,8 +2,9 @@
 
     python benchmarks/learning.py --env dm_control/cartpole-swingup-v0 --steps 100000 --seed 1
 
-The run writes into ``results/learning/<task>/<mode>-seed<S>/``: ``eval.csv`` (``env_step``,
-``eval_return``, ...; appended at every evaluation), ``config.json`` and ``provenance.json`` (the
+The run writes into ``results/learning/<task>/<mode>-seed<S>/`` (or ``--name``): ``eval.csv``
+(``env_step``, ``eval_return``, ...; appended at every evaluation), ``losses.csv``,
+``episodes.csv``, ``config.json`` and ``provenance.json`` (the
 command, git revision, machine, torch version; wall time once finished; one segment per start
 or ``--resume``). Its checkpoint, resume
 state and TensorBoard logs land there too and are git-ignored. Extra arguments after ``--`` go
@@ -35,11 +36,13 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--results", default="results/learning")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--name", help="run directory name (default <mode>-seed<S>), e.g. for a "
+                                  "variant run with extra pretrain arguments after --")
     args, extra = p.parse_known_args()
     extra = [a for a in extra if a != "--"]
 
     task = args.env.split("/")[-1].rsplit("-v", 1)[0]
-    name = f"{args.mode}-seed{args.seed}"
+    name = args.name or f"{args.mode}-seed{args.seed}"
     dest = Path(args.results) / task / name
     cmd = [sys.executable, "-m", "pretrain", "--env", args.env, "--steps", str(args.steps),
            "--seed", str(args.seed), "--mode", args.mode, "--out", str(dest),

@@ -72,7 +72,8 @@ class Config:
     seed: int = 1
     """Seeds torch, the random actions, the replay sampling and the env resets."""
     out: str = "runs/default"
-    """Output directory: checkpoint, eval.csv, TensorBoard logs, resume state."""
+    """Output directory: checkpoint, eval.csv, losses.csv, episodes.csv, TensorBoard logs,
+    resume state."""
     mode: str = "ddpg"
     """``"ddpg"`` (TCRL: DDPG on latents) or ``"dynamics"`` (TCRL-dynamics: MPPI data)."""
     device: str = "auto"

@@ -3,7 +3,10 @@
 Data flows one way: env -> replay buffer -> agent update -> checkpoint. Evaluations (every
 ``eval_every`` env steps and at the end) append to ``OUT/eval.csv``, write the library checkpoint
 ``OUT/latentwrap.safetensors`` and the resume state ``OUT/resume.safetensors``; both are written
-by temp file + rename, so a kill at any point leaves the previous ones loadable.
+by temp file + rename, so a kill at any point leaves the previous ones loadable. The update's
+losses (once per 100 agent steps) go to ``OUT/losses.csv`` and every training episode's return to
+``OUT/episodes.csv``, beside the TensorBoard logs in ``OUT/tb``: plain files a results folder can
+keep.
 
 Example:
     >>> from pretrain.config import Config
@@ -41,9 +44,12 @@ from pretrain.buffer import ReplayBuffer
 from pretrain.config import Config
 from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state
 
-__all__ = ["Trainer", "RESUME_FILE"]
+__all__ = ["Trainer", "RESUME_FILE", "EVAL_FILE", "LOSSES_FILE", "EPISODES_FILE"]
 
 RESUME_FILE = "resume.safetensors"
+EVAL_FILE = "eval.csv"
+LOSSES_FILE = "losses.csv"  # the update's metrics, once per 100 agent steps
+EPISODES_FILE = "episodes.csv"  # every training episode's return
 _EPISODE_SEED_STRIDE = 1_000_003
 
 
@@ -213,11 +219,17 @@ class Trainer:
                         self.history.append((self.env_step, dict(metrics)))
                         for key, value in metrics.items():
                             writer.add_scalar(key, value, self.env_step)
+                        _append_csv(self.out / LOSSES_FILE,
+                                    {"env_step": self.env_step,
+                                     **{k: round(v, 6) for k, v in metrics.items()}})
                         bar.set_postfix(ret=f"{ep_return:.0f}",
                                         loss=f"{metrics['loss/consistency']:.3f}", refresh=False)
                 if done:
                     self.episode += 1
                     writer.add_scalar("train/episode_return", ep_return, self.env_step)
+                    _append_csv(self.out / EPISODES_FILE,
+                                {"env_step": self.env_step, "episode": self.episode,
+                                 "return": round(ep_return, 3), "seeding": int(seeding)})
                     bar.set_postfix(ret=f"{ep_return:.0f}", refresh=False)
                 if self.env_step >= next_eval or self.env_step >= cfg.steps:
                     self._evaluate_and_save(writer, time.time() - start)
@@ -272,13 +284,7 @@ class Trainer:
         self.eval_rows.append(row)
         writer.add_scalar("eval/return", self.last_eval, self.env_step)
         writer.flush()
-        path = self.out / "eval.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        _append_csv(self.out / EVAL_FILE, row)
         self._save()
 
     # ------------------------------------------------------------------------ save / resume
@@ -346,26 +352,42 @@ class Trainer:
         self.agent_step = counters["agent_step"]
         self.episode = counters["episode"]
         self.last_eval = counters["last_eval"]
-        self._drop_eval_rows_after(self.env_step)
+        for name in (EVAL_FILE, LOSSES_FILE, EPISODES_FILE):
+            _drop_rows_after(self.out / name, self.env_step)
 
-    def _drop_eval_rows_after(self, env_step: int) -> None:
-        """Drops eval.csv rows newer than the resume state: a kill between appending a row and
-        saving the state leaves one, and the resumed run evaluates that step again."""
-        path = self.out / "eval.csv"
-        if not path.is_file():
-            return
+
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    """Appends one row, writing the header first if the file is new; keeps an existing file's
+    columns (a key it lacks is dropped, a column the row lacks stays empty)."""
+    fields = list(row)
+    if path.is_file():
         with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            rows, fields = list(reader), reader.fieldnames or []
-        kept = [row for row in rows if int(row["env_step"]) <= env_step]
-        if len(kept) == len(rows):
-            return
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(kept)
-        os.replace(tmp, path)
+            fields = next(csv.reader(f), fields)
+    new = not path.is_file()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore", restval="")
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def _drop_rows_after(path: Path, env_step: int) -> None:
+    """Drops a log's rows newer than the resume state: a kill between appending a row and saving
+    the state leaves some, and the resumed run writes those steps again."""
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows, fields = list(reader), reader.fieldnames or []
+    kept = [row for row in rows if int(row["env_step"]) <= env_step]
+    if len(kept) == len(rows):
+        return
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(kept)
+    os.replace(tmp, path)
 
 
 def _summary_writer(logdir: Path) -> Any:

@@ -21,7 +21,7 @@ from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_
 from pretrain.agent import NonFiniteLossError
 from pretrain.config import Config
 from pretrain.resume import load_state
-from pretrain.trainer import RESUME_FILE, Trainer
+from pretrain.trainer import EPISODES_FILE, LOSSES_FILE, RESUME_FILE, Trainer
 
 torch.set_num_threads(1)
 
@@ -212,6 +212,41 @@ def test_history_records_metrics_every_hundred_agent_steps(pendulum_run: dict) -
     history = pendulum_run["trainer"].history
     assert [step for step, _ in history] == [500, 600]
     assert all(isinstance(v, float) for _, m in history for v in m.values())
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_losses_and_episodes_csv_log_the_run(pendulum_run: dict) -> None:
+    losses = read_csv(pendulum_run["out"] / LOSSES_FILE)
+    history = pendulum_run["trainer"].history
+    assert [int(r["env_step"]) for r in losses] == [step for step, _ in history]
+    for row, (_, metrics) in zip(losses, history, strict=True):
+        assert set(row) == {"env_step", *metrics}
+        assert float(row["loss/consistency"]) == pytest.approx(metrics["loss/consistency"],
+                                                               abs=1e-5)
+    episodes = read_csv(pendulum_run["out"] / EPISODES_FILE)
+    assert [(int(r["env_step"]), int(r["episode"]), int(r["seeding"])) for r in episodes] == [
+        (200, 1, 1), (400, 2, 1), (600, 3, 0)]
+    assert all(-2000 < float(r["return"]) <= 0 for r in episodes)
+
+
+def test_resume_trims_losses_and_episodes_to_its_state(tmp_path: Path) -> None:
+    Trainer(tiny(tmp_path, steps=400, seed_episodes=1), progress=False).run()
+    # rows a killed run appended after its last saved state
+    with open(tmp_path / LOSSES_FILE, "a") as f:
+        f.write("500" + ",0.5" * (len(read_csv(tmp_path / LOSSES_FILE)[0]) - 1) + "\n")
+    with open(tmp_path / EPISODES_FILE, "a") as f:
+        f.write("600,3,-999.0,0\n")
+    Trainer(tiny(tmp_path, steps=600, seed_episodes=1), resume=True, progress=False).run()
+    steps = [int(r["env_step"]) for r in read_csv(tmp_path / LOSSES_FILE)]
+    assert steps == [300, 400, 500, 600]
+    assert all(float(r["loss/consistency"]) != 0.5 for r in read_csv(tmp_path / LOSSES_FILE))
+    episodes = read_csv(tmp_path / EPISODES_FILE)
+    assert [int(r["episode"]) for r in episodes] == [1, 2, 3]
+    assert float(episodes[-1]["return"]) != -999.0
 
 
 def test_steps_count_env_steps_after_action_repeat(tmp_path: Path) -> None:
