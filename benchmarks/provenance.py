@@ -31,11 +31,13 @@ def cpu_model() -> str:
 
 
 def git_revision() -> str:
-    """Short revision of the checkout, marked ``-dirty`` with uncommitted tracked changes."""
+    """Short revision of the checkout, marked ``-dirty`` with uncommitted tracked changes to the
+    code (``results/``, which running benchmarks write into, does not count)."""
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, cwd=_HERE, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ":/", ":(exclude,top)results"],
                                capture_output=True, text=True, cwd=_HERE, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
