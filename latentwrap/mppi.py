@@ -152,11 +152,25 @@ def _linear_layers(net: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tenso
     return layers
 
 
+def _elu_(x: torch.Tensor, scratch: torch.Tensor) -> None:
+    """ELU (alpha 1) in place, as ``relu(x) + min(exp(x) - 1, 0)`` through ``scratch``.
+
+    ``F.elu`` evaluates ``expm1``, which torch does not vectorise on the CPU; ``exp`` is, and these
+    four passes over a buffer that stays in cache cost about half of ``F.elu(x, inplace=True)`` at
+    planning sizes. The result differs from ``F.elu`` by at most 6e-8 (the rounding of
+    ``exp(x) - 1`` near 0); NaN stays NaN, ``+inf`` stays ``+inf``, ``-inf`` gives -1.
+    """
+    torch.exp(x, out=scratch)
+    scratch.sub_(1.0).clamp_(max=0.0)
+    x.clamp_(min=0.0).add_(scratch)
+
+
 class _BufferedRollout:
     """``WorldModel.step`` rolled out over preallocated buffers, for the planner's hot loop.
 
     The same ops as ``model.step`` (one ``(z, a)`` concatenation feeding both heads, then
-    ``addmm`` and ELU per layer), so the same numbers, but written in place into buffers reused
+    ``addmm`` and ELU per layer, the ELU through :func:`_elu_`), so the same numbers to float32
+    rounding, but written in place into buffers reused
     across steps, iterations and plans: at planning sizes, fresh multi-megabyte tensors per layer
     cost page faults and cache misses comparable to the matmuls themselves. Weights are read from
     the model at every call, never copied, so a model under training is always current.
@@ -191,10 +205,13 @@ class _BufferedRollout:
             "reward": [torch.empty(rows, w.shape[0], **kw)
                        for w, _ in _linear_layers(model.reward_head)[:-1]],
         }
+        widest = max(b.shape[1] for b in (*self._buffers["dynamics"], *self._buffers["reward"]))
+        self._buffers["scratch"] = torch.empty(rows, widest, **kw)
         self._rows = rows
 
     @staticmethod
-    def _mlp(layers: list, x: torch.Tensor, hidden: list[torch.Tensor], out: torch.Tensor) -> None:
+    def _mlp(layers: list, x: torch.Tensor, hidden: list[torch.Tensor], out: torch.Tensor,
+             scratch: torch.Tensor) -> None:
         for i, (weight, bias) in enumerate(layers):
             dst = out if i == len(layers) - 1 else hidden[i]
             if bias is None:
@@ -202,7 +219,7 @@ class _BufferedRollout:
             else:
                 torch.addmm(bias, x, weight.t(), out=dst)
             if dst is not out:
-                torch.nn.functional.elu(dst, inplace=True)
+                _elu_(dst, scratch[:, : dst.shape[1]])
             x = dst
 
     def __call__(
@@ -227,10 +244,10 @@ class _BufferedRollout:
         returns.zero_()
         for t in range(h):
             za[:, latent:] = flat[:, t]
-            self._mlp(reward, za, buf["reward"], r)
+            self._mlp(reward, za, buf["reward"], r, buf["scratch"])
             returns.add_(r.view(rows), alpha=discounts[t])
             if t < h - 1 or last_latent:
-                self._mlp(dynamics, za, buf["dynamics"], z)
+                self._mlp(dynamics, za, buf["dynamics"], z, buf["scratch"])
                 za[:, :latent] = z  # the prediction is fed back, never re-encoded
         return returns, (z if last_latent else None)
 

@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.model import WorldModel
-from latentwrap.mppi import MPPIController, _refit
+from latentwrap.mppi import MPPIController, _BufferedRollout, _elu_, _refit
 
 SMALL = {"horizon": 3, "population": 32, "elites": 4, "iterations": 2}
 GOAL = 1.0
@@ -163,11 +163,50 @@ def test_same_seed_same_actions(pendulum_ckpt, pendulum):
     assert not all(np.array_equal(a, b) for a, b in zip(first, other, strict=True))
 
 
-def test_buffered_rollout_matches_model_step(pendulum_ckpt, pendulum):
-    """A model with its own ``step`` takes the model.step path; the numbers are identical."""
+def test_fast_elu_matches_torch_elu() -> None:
+    x = torch.cat([torch.linspace(-30, 30, 20_000), torch.randn(4_000) * 1e-3,
+                   torch.tensor([0.0, -0.0, math.inf, -math.inf, math.nan])]).reshape(-1, 5)
+    want = torch.nn.functional.elu(x)
+    got = x.clone()
+    _elu_(got, torch.empty_like(got))
+    finite = torch.isfinite(want)
+    assert torch.allclose(got[finite], want[finite], rtol=0, atol=1e-7)
+    assert torch.equal(torch.isnan(got), torch.isnan(want))
+    assert torch.equal(got[~finite & ~torch.isnan(want)], want[~finite & ~torch.isnan(want)])
+    assert got.flatten()[-3:-1].tolist() == [math.inf, -1.0]
+
+
+@pytest.mark.parametrize("last_latent", [False, True])
+def test_buffered_rollout_matches_model_step(pendulum_ckpt, last_latent: bool) -> None:
+    """The planner's in-place rollout computes what ``model.step`` computes, to float32
+    rounding (its ELU is evaluated through ``exp``)."""
+    model = pendulum_ckpt.model
+    gen = torch.Generator().manual_seed(0)
+    z0 = torch.randn(2, model.latent_dim, generator=gen)
+    actions = torch.rand(2, 16, 4, model.action_dim, generator=gen) * 2 - 1
+    discounts = [0.99 ** t for t in range(4)]
+    with torch.no_grad():
+        returns, z_last = _BufferedRollout(model)(z0, actions, discounts, last_latent)
+        z = z0.repeat_interleave(16, dim=0)
+        flat = actions.view(32, 4, -1)
+        want = torch.zeros(32)
+        for t in range(4):
+            z, r = model.step(z, flat[:, t])
+            want += discounts[t] * r
+    assert torch.allclose(returns, want, rtol=1e-5, atol=1e-5)
+    assert (z_last is not None) == last_latent
+    if last_latent:
+        assert torch.allclose(z_last, z, rtol=1e-5, atol=1e-5)
+
+
+def test_a_model_with_its_own_step_is_planned_through_it(pendulum_ckpt, pendulum):
+    """A model with its own ``step`` takes the model.step path, and plans what the fast path
+    plans."""
+    calls = []
 
     class OwnStep(WorldModel):
         def step(self, z, a):
+            calls.append(z.shape[0])
             return super().step(z, a)
 
     model = OwnStep(**pendulum_ckpt.model.config())
@@ -177,8 +216,9 @@ def test_buffered_rollout_matches_model_step(pendulum_ckpt, pendulum):
     fast = MPPIController(pendulum_ckpt, **SMALL, seed=5)
     plain = MPPIController(other, **SMALL, seed=5)
     for _ in range(3):
-        assert np.array_equal(fast.act(obs), plain.act(obs))
-    assert np.array_equal(fast.plan_mean, plain.plan_mean)
+        assert np.allclose(fast.act(obs), plain.act(obs), atol=1e-4)
+    assert calls and set(calls) == {SMALL["population"]}
+    assert np.allclose(fast.plan_mean, plain.plan_mean, atol=1e-4)
 
 
 # Warm start.
