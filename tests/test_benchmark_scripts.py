@@ -1,0 +1,53 @@
+"""The result-summarising benchmark scripts: the learning table and the latent probe's fit."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the scripts import their provenance helper
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+learning_table = _load("learning_table")
+latent_probe = _load("latent_probe")
+
+
+def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsys) -> None:
+    for run, rows in {"ddpg-seed1": [(10_000, 49.1), (20_000, 217.9), (25_000, 300.0)],
+                      "dynamics-seed1": [(10_000, 5.7)]}.items():
+        d = tmp_path / "cartpole-swingup" / run
+        d.mkdir(parents=True)
+        (d / "eval.csv").write_text("env_step,eval_return,episodes\n"
+                                    + "".join(f"{s},{r},1\n" for s, r in rows))
+    assert learning_table.main([str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0] == "| task | run | 10k | 20k | last (env step) |"
+    assert lines[2] == "| cartpole-swingup | ddpg-seed1 | 49 | 218 | 300 (25000) |"
+    assert lines[3] == "| cartpole-swingup | dynamics-seed1 | 6 |  | 6 (10000) |"
+
+
+def test_learning_table_refuses_an_empty_folder(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        learning_table.main([str(tmp_path)])
+
+
+def test_probe_scores_a_linear_code_one_and_noise_zero() -> None:
+    rng = np.random.default_rng(0)
+    state = rng.standard_normal((2_000, 3))
+    mixing = rng.standard_normal((3, 8))
+    episodes = [(state[i::8], state[i::8] @ mixing) for i in range(8)]
+    assert np.allclose(latent_probe.probe(episodes, 1e-6), 1.0, atol=1e-6)
+    noise = [(s, rng.standard_normal((len(s), 8))) for s, _ in episodes]
+    assert np.all(latent_probe.probe(noise, 1e-6) < 0.05)
