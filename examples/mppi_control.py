@@ -69,7 +69,11 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=5, help="evaluate_policy episodes")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="tiny model and budget (tests, CI)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (1 when other jobs share the cores)")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.quick:
         torch.set_num_threads(1)
         args.episodes = 1
