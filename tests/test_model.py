@@ -224,6 +224,17 @@ def test_pixel_model_encodes_uint8_frames() -> None:
     assert model.encode(frames, momentum=True).shape == (2, 3, 7)
 
 
+def test_pixel_encoder_channels_last_matches_the_default_layout() -> None:
+    """The channels-last fast path changes the memory layout only, not the function."""
+    torch.manual_seed(0)
+    enc = PixelEncoder((9, 20, 20), latent_dim=5, channels=8)
+    frames = torch.randint(0, 256, (3, 9, 20, 20), dtype=torch.uint8)
+    x = frames.float() / 255.0 - 0.5
+    reference = enc.head(torch.flatten(enc.convs(x.contiguous()), 1))
+    assert torch.allclose(enc(frames), reference, atol=1e-5)
+    assert all(p.is_contiguous() for p in enc.state_dict().values())  # safetensors can save them
+
+
 # ---------------------------------------------------------------------------------------------
 # Consistency loss against hand-computed values
 
