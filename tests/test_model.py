@@ -235,6 +235,19 @@ def test_pixel_encoder_channels_last_matches_the_default_layout() -> None:
     assert all(p.is_contiguous() for p in enc.state_dict().values())  # safetensors can save them
 
 
+def test_pixel_encoder_slices_a_large_batch_without_changing_it() -> None:
+    torch.manual_seed(0)
+    enc = PixelEncoder((3, 20, 20), latent_dim=4, channels=4)
+    frames = torch.randint(0, 256, (5, 3, 20, 20), dtype=torch.uint8)
+    whole = enc(frames)
+    enc.chunk = 2  # slices of 2, 2 and 1 frames
+    sliced = enc(frames)
+    assert sliced.shape == (5, 4)
+    assert torch.allclose(sliced, whole, atol=1e-6)
+    sliced.sum().backward()  # gradients flow through the slices
+    assert enc.head.weight.grad is not None and enc.head.weight.grad.abs().sum() > 0
+
+
 # ---------------------------------------------------------------------------------------------
 # Consistency loss against hand-computed values
 
