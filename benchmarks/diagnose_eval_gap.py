@@ -3,7 +3,8 @@
     python benchmarks/diagnose_eval_gap.py results/learning/cartpole-swingup/ddpg-seed2
 
 Loads the run's last resume state (nothing is written), then prints: the greedy evaluation of
-that frozen snapshot, one exploring training-env episode of the frozen snapshot, one exploring
+that frozen snapshot, the same evaluation episodes acting with exploration noise (as training
+acts), one exploring training-env episode of the frozen snapshot, one exploring
 episode that keeps updating every ``update_every`` steps as training does, and the greedy
 evaluation after that episode. Found at revision 49fa07a: cartpole-swingup DDPG seed 2 at 60k
 env steps evaluated 212 while its training episodes returned about 850.
@@ -56,6 +57,8 @@ def main() -> None:
     print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
     greedy = t.evaluate(args.episodes)
     print(f"greedy eval of the snapshot ({args.episodes} episodes): {greedy:.1f}")
+    noisy = t.evaluate(args.episodes, explore=True)
+    print(f"exploring eval of the snapshot, same starts ({args.episodes} episodes): {noisy:.1f}")
     print(f"exploring episode, snapshot frozen: {episode(t, update=False):.1f}")
     print(f"exploring episode, updating as in training: {episode(t, update=True):.1f}")
     print(f"greedy eval after that episode: {t.evaluate(args.episodes):.1f}")

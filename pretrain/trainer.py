@@ -258,8 +258,12 @@ class Trainer:
               f"`python -m pretrain --resume --out {self.out}` continues", file=sys.stderr)
 
     # -------------------------------------------------------------------------- evaluation
-    def evaluate(self, episodes: int | None = None) -> float:
-        """Mean return over ``episodes`` evaluation episodes, acting greedily."""
+    def evaluate(self, episodes: int | None = None, *, explore: bool = False) -> float:
+        """Mean return over ``episodes`` evaluation episodes, acting greedily.
+
+        ``explore=True`` acts as training does (exploration noise at the current std) from the
+        same evaluation starts: a diagnostic, it draws from the trainer's generator.
+        """
         episodes = self.cfg.eval_episodes if episodes is None else episodes
         returns = []
         for i in range(episodes):
@@ -268,7 +272,7 @@ class Trainer:
                 self.planner.reset()
             total, done = 0.0, False
             while not done:
-                action = self._policy_action(obs, explore=False).astype(np.float32)
+                action = self._policy_action(obs, explore=explore).astype(np.float32)
                 obs, reward, terminated, truncated, _ = self.eval_env.step(self._to_env(action))
                 total += float(reward)
                 done = bool(terminated or truncated)

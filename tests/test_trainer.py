@@ -472,3 +472,11 @@ def test_resume_accepts_a_state_written_before_a_config_field_existed(tmp_path) 
     save_state(tmp_path / "resume.safetensors", tensors, meta)
     resumed = Trainer(cfg, resume=True, progress=False)
     assert resumed.env_step == 200 and resumed.cfg.pixels is False
+
+
+def test_evaluate_explore_adds_noise_from_the_same_starts(tmp_path: Path) -> None:
+    """Greedy evaluation repeats exactly; the exploring diagnostic acts differently."""
+    trainer = Trainer(tiny(tmp_path, std_init=1.0, std_final=1.0), progress=False)
+    greedy = trainer.evaluate(1)
+    assert trainer.evaluate(1) == greedy  # same starts, no noise: the same episode
+    assert trainer.evaluate(1, explore=True) != greedy
