@@ -55,10 +55,10 @@ def main() -> None:
     cfg.out = args.run
     t = Trainer(cfg, resume=True, progress=False)
     print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
-    greedy = t.evaluate(args.episodes)
-    print(f"greedy eval of the snapshot ({args.episodes} episodes): {greedy:.1f}")
-    noisy = t.evaluate(args.episodes, explore=True)
-    print(f"exploring eval of the snapshot, same starts ({args.episodes} episodes): {noisy:.1f}")
+    for label, explore in (("greedy eval", False), ("exploring eval, same starts", True)):
+        returns = t.evaluate_episodes(args.episodes, explore=explore)
+        print(f"{label} of the snapshot ({args.episodes} episodes): {np.mean(returns):.1f}  "
+              f"per start: {' '.join(f'{r:.0f}' for r in returns)}")
     print(f"exploring episode, snapshot frozen: {episode(t, update=False):.1f}")
     print(f"exploring episode, updating as in training: {episode(t, update=True):.1f}")
     print(f"greedy eval after that episode: {t.evaluate(args.episodes):.1f}")

@@ -264,6 +264,11 @@ class Trainer:
         ``explore=True`` acts as training does (exploration noise at the current std) from the
         same evaluation starts: a diagnostic, it draws from the trainer's generator.
         """
+        return float(np.mean(self.evaluate_episodes(episodes, explore=explore)))
+
+    def evaluate_episodes(self, episodes: int | None = None, *,
+                          explore: bool = False) -> list[float]:
+        """The return of each evaluation episode, in the order of their seeded starts."""
         episodes = self.cfg.eval_episodes if episodes is None else episodes
         returns = []
         for i in range(episodes):
@@ -279,7 +284,7 @@ class Trainer:
             returns.append(total)
         if self.planner is not None:
             self.planner.reset()
-        return float(np.mean(returns))
+        return returns
 
     def _evaluate_and_save(self, writer: Any, wall: float) -> None:
         self.last_eval = self.evaluate()

@@ -480,3 +480,10 @@ def test_evaluate_explore_adds_noise_from_the_same_starts(tmp_path: Path) -> Non
     greedy = trainer.evaluate(1)
     assert trainer.evaluate(1) == greedy  # same starts, no noise: the same episode
     assert trainer.evaluate(1, explore=True) != greedy
+
+
+def test_evaluate_is_the_mean_of_evaluate_episodes(tmp_path: Path) -> None:
+    trainer = Trainer(tiny(tmp_path, eval_episodes=2), progress=False)
+    returns = trainer.evaluate_episodes()
+    assert len(returns) == 2 and returns[0] != returns[1]  # two different seeded starts
+    assert trainer.evaluate() == pytest.approx(float(np.mean(returns)))
