@@ -13,12 +13,10 @@ env steps evaluated 212 while its training episodes returned about 850.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 import torch
 
-from pretrain.config import Config
 from pretrain.trainer import Trainer
 
 
@@ -50,10 +48,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    with open(f"{args.run}/config.json") as f:
-        cfg = Config(**json.load(f))
-    cfg.out = args.run
-    t = Trainer(cfg, resume=True, progress=False)
+    t = Trainer.from_run(args.run)
     print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
     for label, explore in (("greedy eval", False), ("exploring eval, same starts", True)):
         returns = t.evaluate_episodes(args.episodes, explore=explore)

@@ -62,6 +62,17 @@ class Trainer:
         progress: Show a progress bar.
     """
 
+    @classmethod
+    def from_run(cls, run: str | Path, *, progress: bool = False) -> Trainer:
+        """The trainer of run directory ``run``, restored from its last resume state.
+
+        Reads ``run/config.json`` and resumes; nothing is written until it trains or saves.
+        Diagnostic scripts use it to study a finished or interrupted run's snapshot.
+        """
+        cfg = Config(**json.loads((Path(run) / "config.json").read_text()))
+        cfg.out = str(run)
+        return cls(cfg, resume=True, progress=progress)
+
     def __init__(self, cfg: Config, *, resume: bool = False, progress: bool = True) -> None:
         self.cfg = cfg.resolved()
         cfg = self.cfg
@@ -266,13 +277,17 @@ class Trainer:
         """
         return float(np.mean(self.evaluate_episodes(episodes, explore=explore)))
 
+    def eval_seed(self, i: int) -> int:
+        """The env seed of evaluation episode ``i``: every evaluation reuses the same starts."""
+        return 10_000_019 + self.cfg.seed * 1000 + i
+
     def evaluate_episodes(self, episodes: int | None = None, *,
                           explore: bool = False) -> list[float]:
         """The return of each evaluation episode, in the order of their seeded starts."""
         episodes = self.cfg.eval_episodes if episodes is None else episodes
         returns = []
         for i in range(episodes):
-            obs, _ = self.eval_env.reset(seed=10_000_019 + self.cfg.seed * 1000 + i)
+            obs, _ = self.eval_env.reset(seed=self.eval_seed(i))
             if self.planner is not None:
                 self.planner.reset()
             total, done = 0.0, False

@@ -1,4 +1,5 @@
-"""The result-summarising benchmark scripts: the learning table and the latent probe's fit."""
+"""The result-summarising benchmark scripts: the learning table, the latent probe's fit, and
+the reacher targets' reader."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ def _load(name: str):
 
 learning_table = _load("learning_table")
 latent_probe = _load("latent_probe")
+reacher_targets = _load("reacher_targets")
 
 
 def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsys) -> None:
@@ -51,3 +53,13 @@ def test_probe_scores_a_linear_code_one_and_noise_zero() -> None:
     assert np.allclose(latent_probe.probe(episodes, 1e-6), 1.0, atol=1e-6)
     noise = [(s, rng.standard_normal((len(s), 8))) for s, _ in episodes]
     assert np.all(latent_probe.probe(noise, 1e-6) < 0.05)
+
+
+def test_reacher_targets_reads_each_seeded_start_target() -> None:
+    from latentwrap.envs import make_env
+
+    env = make_env("dm_control/reacher-easy-v0", action_repeat=2)
+    starts = [reacher_targets.target_of(env, seed) for seed in range(6)]
+    assert all(0.05 <= dist <= 0.20 for dist, *_ in starts)  # dm_control's target radius range
+    assert len({round(angle, 3) for _, angle, *_ in starts}) == 6  # each seed its own target
+    assert reacher_targets.target_of(env, 3) == starts[3]  # a seed's start is reproducible

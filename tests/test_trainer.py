@@ -487,3 +487,16 @@ def test_evaluate_is_the_mean_of_evaluate_episodes(tmp_path: Path) -> None:
     returns = trainer.evaluate_episodes()
     assert len(returns) == 2 and returns[0] != returns[1]  # two different seeded starts
     assert trainer.evaluate() == pytest.approx(float(np.mean(returns)))
+
+
+def test_from_run_restores_the_run_snapshot_from_its_directory(tmp_path: Path) -> None:
+    cfg = tiny(tmp_path, steps=200, eval_every=200, eval_episodes=1)
+    trained = Trainer(cfg, progress=False)
+    trained.run()
+    restored = Trainer.from_run(tmp_path)
+    assert restored.env_step == trained.env_step == 200
+    assert restored.cfg.to_dict() == trained.cfg.to_dict()
+    for name, module in trained.agent.modules().items():
+        assert_state_dicts_equal(restored.agent.modules()[name].state_dict(), module.state_dict(),
+                                 name)
+    assert restored.evaluate_episodes(1) == trained.evaluate_episodes(1)
