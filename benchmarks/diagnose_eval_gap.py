@@ -13,9 +13,11 @@ env steps evaluated 212 while its training episodes returned about 850.
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 import torch
+from provenance import describe
 
 from pretrain.trainer import Trainer
 
@@ -49,6 +51,8 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     t = Trainer.from_run(args.run)
+    print(describe())
+    print(f"command: python {' '.join(sys.argv)}")
     print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
     for label, explore in (("greedy eval", False), ("exploring eval, same starts", True)):
         returns = t.evaluate_episodes(args.episodes, explore=explore)

@@ -14,9 +14,11 @@ the fingertip is within 0.06 of the target centre.
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 import torch
+from provenance import describe
 
 from latentwrap.envs import make_env
 from pretrain.trainer import Trainer
@@ -40,6 +42,8 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     t = Trainer.from_run(args.run)
+    print(describe())
+    print(f"command: python {' '.join(sys.argv)}")
     probe = make_env(t.cfg.env, action_repeat=t.cfg.action_repeat)
     returns = t.evaluate_episodes(args.episodes)
     print(f"snapshot at env step {t.env_step}; greedy, {args.episodes} evaluation starts")
