@@ -21,6 +21,7 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 import torch
+from op_profile import breakdown
 from provenance import describe
 
 from latentwrap.checkpoint import save_checkpoint
@@ -76,6 +77,8 @@ def main() -> None:
     parser.add_argument("--mm-size", type=int, default=2048)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print where one action's time goes (torch profiler)")
     args = parser.parse_args()
 
     if args.threads is not None:
@@ -139,6 +142,8 @@ def main() -> None:
           f"{batch / (args.batch * floor):.2f}x floor")
     print(f"one observation: {single / floor:.2f}x floor, "
           f"{flop / single / 1e9:.1f} GFLOP/s achieved")
+    if args.profile:
+        print(breakdown(lambda: planner.act(one), 3))
     print(f"seconds/action {single:.4f}")
 
 

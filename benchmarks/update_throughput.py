@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import torch
+from op_profile import breakdown
 from provenance import describe
 
 from pretrain.agent import Agent
@@ -58,6 +59,8 @@ def main() -> None:
     p.add_argument("--horizon", type=int, default=5)
     p.add_argument("--updates", type=int, default=40)
     p.add_argument("--bf16", action="store_true")
+    p.add_argument("--profile", action="store_true",
+                   help="also print where an update's time goes (torch profiler)")
     args = p.parse_args()
 
     torch.manual_seed(0)
@@ -90,6 +93,9 @@ def main() -> None:
           f"{rate * 1e9 / flops:.1f} updates/s)")
     print(f"update ms median {median * 1e3:.1f}  p10 {np.percentile(times, 10) * 1e3:.1f}  "
           f"p90 {np.percentile(times, 90) * 1e3:.1f}")
+    if args.profile:
+        print(breakdown(lambda: agent.update(buffer.sample(args.batch, gen), std=0.5,
+                                             generator=gen), 5))
     print(f"updates/s {1 / median:.2f}")
 
 

@@ -1,5 +1,5 @@
-"""The result-summarising benchmark scripts: the learning table, the latent probe's fit, and
-the reacher targets' reader."""
+"""The result-summarising benchmark scripts: the learning table, the latent probe's fit, the
+reacher targets' reader and the op-time breakdown."""
 
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ def _load(name: str):
 learning_table = _load("learning_table")
 latent_probe = _load("latent_probe")
 reacher_targets = _load("reacher_targets")
+op_profile = _load("op_profile")
 
 
 def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsys) -> None:
@@ -63,3 +64,19 @@ def test_reacher_targets_reads_each_seeded_start_target() -> None:
     assert all(0.05 <= dist <= 0.20 for dist, *_ in starts)  # dm_control's target radius range
     assert len({round(angle, 3) for _, angle, *_ in starts}) == 6  # each seed its own target
     assert reacher_targets.target_of(env, 3) == starts[3]  # a seed's start is reproducible
+
+
+def test_op_profile_counts_matrix_products_apart_from_the_rest() -> None:
+    import re
+
+    import torch
+
+    a, x = torch.randn(256, 256), torch.randn(512, 512)
+
+    def share(report: str) -> float:
+        return float(re.search(r"matrix products [0-9.]+ ms \((\d+)%\)", report).group(1))
+
+    matmuls = op_profile.breakdown(lambda: [a @ a for _ in range(20)], 3)
+    pointwise = op_profile.breakdown(lambda: [x.exp() for _ in range(20)], 3)
+    assert share(matmuls) > 80 and share(pointwise) < 20
+    assert "aten::mm" in matmuls and "aten::exp" in pointwise
