@@ -80,3 +80,21 @@ def test_op_profile_counts_matrix_products_apart_from_the_rest() -> None:
     pointwise = op_profile.breakdown(lambda: [x.exp() for _ in range(20)], 3)
     assert share(matmuls) > 80 and share(pointwise) < 20
     assert "aten::mm" in matmuls and "aten::exp" in pointwise
+
+
+def test_snapshot_stability_updates_between_evaluations(tmp_path: Path) -> None:
+    import torch
+
+    from pretrain.config import Config
+    from pretrain.trainer import Trainer
+
+    snapshot_stability = _load("snapshot_stability")
+    cfg = Config(env="Pendulum-v1", steps=400, seed_episodes=1, batch_size=16, hidden_dim=16,
+                 latent_dim=8, eval_every=400, eval_episodes=1, out=str(tmp_path))
+    Trainer(cfg, progress=False).run()
+    t = Trainer.from_run(tmp_path)
+    before = [p.detach().clone() for p in t.agent.modules()["actor"].parameters()]
+    returns = snapshot_stability.snapshots(t, count=3, updates=2, episodes=1)
+    assert len(returns) == 3 and returns[0] == Trainer.from_run(tmp_path).evaluate(1)
+    after = list(t.agent.modules()["actor"].parameters())
+    assert any(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
