@@ -98,3 +98,18 @@ def test_snapshot_stability_updates_between_evaluations(tmp_path: Path) -> None:
     assert len(returns) == 3 and returns[0] == Trainer.from_run(tmp_path).evaluate(1)
     after = list(t.agent.modules()["actor"].parameters())
     assert any(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
+
+
+def test_loss_spikes_finds_the_jump_and_the_evaluation_after_it(tmp_path: Path, capsys) -> None:
+    loss_spikes = _load("loss_spikes")
+    losses = [0.10, 0.11, 0.09, 0.10, 0.10, 0.12, 0.40, 0.10]
+    (tmp_path / "losses.csv").write_text(
+        "env_step,loss/consistency,loss/model_grad_norm\n"
+        + "".join(f"{800 * (i + 1)},{v},{1 + 10 * (v > 0.3)}\n" for i, v in enumerate(losses)))
+    (tmp_path / "eval.csv").write_text("env_step,eval_return\n5000,850\n6000,420\n")
+    assert loss_spikes.spikes(losses, ratio=2.5, window=5) == [6]
+    assert loss_spikes.main([str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "1 spikes in 8 logged updates" in out
+    assert "env step 5600: consistency 0.400" in out and "420 at 6000" in out
+    assert "850 at 5000" not in out  # before the spike
