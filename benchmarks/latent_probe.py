@@ -6,7 +6,9 @@ Collects observations from the checkpoint's own env (``make_env_from_checkpoint`
 episodes with uniform random actions and half with the checkpoint's DDPG actor plus exploration
 noise (random actions only, for a checkpoint without one), encodes them, and fits a ridge
 regression from the latent to each raw (flattened, standardised) state feature on the episodes of
-one split. It prints the R^2 on the held-out episodes, per feature and averaged; the last line is
+one split (for a pixel checkpoint, the raw state is the DMC task's state observation, which
+the encoder never sees). It prints the R^2 on the held-out episodes, per feature and averaged;
+the last line is
 ``held-out R^2 X``. A latent that dropped part of the state scores low on those features, which
 separates "the latent lost information" from "the agent on top of it learns slowly".
 The same probe of an untrained encoder of the same architecture (seeded, orthogonal init) is
@@ -32,8 +34,22 @@ from latentwrap.policy import load_policy
 from latentwrap.wrappers import LatentEncoder
 
 
-def collect(ckpt, episodes: int, seed: int, noise: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per episode, ``(raw, latent)`` arrays of every observation it visited."""
+def dmc_state(env) -> np.ndarray:
+    """The DMC task's own state observation (its keys in sorted order), under any wrappers."""
+    dm_env = env.unwrapped._env
+    obs = dm_env.task.get_observation(dm_env.physics)
+    return np.concatenate([np.ravel(obs[k]) for k in sorted(obs)])
+
+
+def collect(ckpt, episodes: int, seed: int, noise: float,
+            control: torch.nn.Module) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per episode, ``(raw, latent, control latent)`` arrays of every observation it visited.
+
+    ``raw`` is the flattened observation, or for a pixel checkpoint the DMC task's state
+    observation; the control latent is ``control`` (an untrained encoder) of the same input the
+    checkpoint's encoder sees.
+    """
+    pixels = bool(ckpt.config.get("pixels"))
     env = make_env_from_checkpoint(ckpt)
     env.action_space.seed(seed)
     encode = LatentEncoder(ckpt, device="cpu")
@@ -47,11 +63,14 @@ def collect(ckpt, episodes: int, seed: int, noise: float) -> list[tuple[np.ndarr
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
         use_actor = actor is not None and i % 2 == 1
-        raws, latents, done = [], [], False
+        raws, latents, controls, done = [], [], [], False
         while not done:
-            raws.append(encode.spec.flatten(obs))
+            raws.append(dmc_state(env) if pixels else encode.spec.flatten(obs))
             z = encode(obs)
             latents.append(z)
+            with torch.no_grad():
+                x = torch.as_tensor(np.asarray(obs) if pixels else encode.spec.flatten(obs))
+                controls.append(control(x.float().unsqueeze(0))[0].double().numpy())
             if use_actor:
                 with torch.no_grad():
                     a = actor(torch.as_tensor(z).unsqueeze(0))[0].numpy()
@@ -61,7 +80,8 @@ def collect(ckpt, episodes: int, seed: int, noise: float) -> list[tuple[np.ndarr
                 action = env.action_space.sample()
             obs, _, terminated, truncated, _ = env.step(action.astype(np.float32))
             done = bool(terminated or truncated)
-        out.append((np.asarray(raws, np.float64), np.asarray(latents, np.float64)))
+        out.append((np.asarray(raws, np.float64), np.asarray(latents, np.float64),
+                    np.asarray(controls)))
     env.close()
     return out
 
@@ -85,12 +105,12 @@ def ridge_r2(train: tuple[np.ndarray, np.ndarray], test: tuple[np.ndarray, np.nd
     return np.where(keep, r2, np.nan)
 
 
-def probe(episodes: list[tuple[np.ndarray, np.ndarray]], ridge: float) -> np.ndarray:
+def probe(episodes: list[tuple[np.ndarray, ...]], ridge: float) -> np.ndarray:
     """Fits on half the episodes, scores on the other half (alternating pairs, so both halves
     hold random and actor episodes)."""
     fit = [e for i, e in enumerate(episodes) if i % 4 < 2]
     held = [e for i, e in enumerate(episodes) if i % 4 >= 2] or episodes[-1:]
-    train, test = [(np.vstack([e[0] for e in part]), np.vstack([e[1] for e in part]))
+    train, test = [(np.vstack([e[0] for e in part]), np.vstack([e[1] for e in part]))  # raw, z
                    for part in (fit, held)]
     return ridge_r2(train, test, ridge)
 
@@ -109,13 +129,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--episodes must be at least 2 (one to fit, one held out)")
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.ckpt)
-    episodes = collect(ckpt, args.episodes, args.seed, args.noise)
     # the control: the same observations through an untrained encoder
     torch.manual_seed(args.seed)
     untrained = WorldModel(**ckpt.model.config()).encoder.eval()
-    with torch.no_grad():
-        control = [(raw, untrained(torch.as_tensor(raw, dtype=torch.float32)).double().numpy())
-                   for raw, _ in episodes]
+    episodes = collect(ckpt, args.episodes, args.seed, args.noise, untrained)
+    control = [(raw, z_control) for raw, _, z_control in episodes]
     r2, r2_control = probe(episodes, args.ridge), probe(control, args.ridge)
     mean, mean_control = float(np.nanmean(r2)), float(np.nanmean(r2_control))
     print(f"{args.ckpt}: {ckpt.config['env'].get('id')}, latent {ckpt.model.latent_dim}, "

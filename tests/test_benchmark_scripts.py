@@ -113,3 +113,14 @@ def test_loss_spikes_finds_the_jump_and_the_evaluation_after_it(tmp_path: Path, 
     assert "1 spikes in 8 logged updates" in out
     assert "env step 5600: consistency 0.400" in out and "420 at 6000" in out
     assert "850 at 5000" not in out  # before the spike
+
+
+def test_probe_state_of_a_dmc_env_is_its_state_observation() -> None:
+    from latentwrap.envs import make_env
+
+    env = make_env("dm_control/cartpole-balance-v0", action_repeat=8)
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    values = np.concatenate([np.ravel(v) for v in obs.values()])  # a dict of arrays
+    state = latent_probe.dmc_state(env)
+    assert state.shape == values.shape and np.allclose(np.sort(state), np.sort(values))
