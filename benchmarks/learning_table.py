@@ -5,7 +5,9 @@
 
 Reads each ``<task>/<run>/eval.csv`` (as written by ``benchmarks/learning.py``) and prints a
 Markdown table, one row per run, one column per multiple of ``--every`` env steps (the run's
-evaluation at that step, blank where it has none), and the run's last evaluation.
+evaluation at that step, or within ``every / 100`` steps after it, since a run evaluates at the
+first agent step at or past each multiple; blank where it has none), and the run's last
+evaluation.
 """
 
 from __future__ import annotations
@@ -27,6 +29,17 @@ def read_runs(root: Path) -> list[tuple[str, str, dict[int, float]]]:
     return runs
 
 
+def at(points: dict[int, float], step: int, slack: int) -> float | None:
+    """The first evaluation in ``[step, step + slack)``, or ``None``.
+
+    Example:
+        >>> at({40_000: 936.0, 50_002: 899.0}, 50_000, 100), at({40_000: 936.0}, 50_000, 100)
+        (899.0, None)
+    """
+    near = [s for s in points if step <= s < step + slack]
+    return points[min(near)] if near else None
+
+
 def table(runs: list[tuple[str, str, dict[int, float]]], every: int) -> str:
     """The Markdown table."""
     last = max(max(points) for _, _, points in runs)
@@ -34,7 +47,8 @@ def table(runs: list[tuple[str, str, dict[int, float]]], every: int) -> str:
     head = ["task", "run", *[f"{c // 1000}k" for c in columns], "last (env step)"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for task, run, points in runs:
-        cells = [f"{points[c]:.0f}" if c in points else "" for c in columns]
+        values = [at(points, c, max(1, every // 100)) for c in columns]
+        cells = ["" if v is None else f"{v:.0f}" for v in values]
         final = max(points)
         lines.append("| " + " | ".join([task, run, *cells, f"{points[final]:.0f} ({final})"])
                      + " |")

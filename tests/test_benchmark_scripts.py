@@ -29,7 +29,7 @@ op_profile = _load("op_profile")
 
 def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsys) -> None:
     for run, rows in {"ddpg-seed1": [(10_000, 49.1), (20_000, 217.9), (25_000, 300.0)],
-                      "dynamics-seed1": [(10_000, 5.7)]}.items():
+                      "dynamics-seed1": [(10_000, 5.7), (20_006, 610.0)]}.items():
         d = tmp_path / "cartpole-swingup" / run
         d.mkdir(parents=True)
         (d / "eval.csv").write_text("env_step,eval_return,episodes\n"
@@ -38,7 +38,8 @@ def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsy
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0] == "| task | run | 10k | 20k | last (env step) |"
     assert lines[2] == "| cartpole-swingup | ddpg-seed1 | 49 | 218 | 300 (25000) |"
-    assert lines[3] == "| cartpole-swingup | dynamics-seed1 | 6 |  | 6 (10000) |"
+    # an evaluation a few env steps past a multiple (the agent step that crossed it) counts there
+    assert lines[3] == "| cartpole-swingup | dynamics-seed1 | 6 | 610 | 610 (20006) |"
 
 
 def test_learning_table_refuses_an_empty_folder(tmp_path: Path) -> None:
