@@ -12,12 +12,8 @@ env steps evaluated 212 while its training episodes returned about 850.
 
 from __future__ import annotations
 
-import argparse
-import sys
-
 import numpy as np
-import torch
-from provenance import describe
+import run_snapshot
 
 from pretrain.trainer import Trainer
 
@@ -37,22 +33,15 @@ def episode(t: Trainer, *, update: bool) -> float:
             t.buffer.add(action, float(reward), t._stored(obs), bool(terminated),
                          bool(truncated))
             if steps % t.cfg.update_every == 0:
-                batch = t.buffer.sample(t.cfg.batch_size, generator=t.generator)
-                t.agent.update(batch, std=t.std(), generator=t.generator)
+                t.update()
     return total
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run", help="a run directory holding config.json and resume.safetensors")
+    p = run_snapshot.parser(__doc__)
     p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    t = Trainer.from_run(args.run)
-    print(describe())
-    print(f"command: python {' '.join(sys.argv)}")
+    t = run_snapshot.load(args)
     print(f"snapshot at env step {t.env_step}, exploration std {t.std():.3f}")
     for label, explore in (("greedy eval", False), ("exploring eval, same starts", True)):
         returns = t.evaluate_episodes(args.episodes, explore=explore)

@@ -13,15 +13,10 @@ the fingertip is within 0.06 of the target centre.
 
 from __future__ import annotations
 
-import argparse
-import sys
-
 import numpy as np
-import torch
-from provenance import describe
+import run_snapshot
 
 from latentwrap.envs import make_env
-from pretrain.trainer import Trainer
 
 
 def target_of(env, seed: int) -> tuple[float, float, float, float]:
@@ -34,16 +29,10 @@ def target_of(env, seed: int) -> tuple[float, float, float, float]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run", help="a reacher run directory holding config.json and resume.safetensors")
+    p = run_snapshot.parser(__doc__)
     p.add_argument("--episodes", type=int, default=40)
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    t = Trainer.from_run(args.run)
-    print(describe())
-    print(f"command: python {' '.join(sys.argv)}")
+    t = run_snapshot.load(args)
     probe = make_env(t.cfg.env, action_repeat=t.cfg.action_repeat)
     returns = t.evaluate_episodes(args.episodes)
     print(f"snapshot at env step {t.env_step}; greedy, {args.episodes} evaluation starts")

@@ -12,12 +12,8 @@ updates apart differ widely, a single evaluation samples that spread.
 
 from __future__ import annotations
 
-import argparse
-import sys
-
 import numpy as np
-import torch
-from provenance import describe
+import run_snapshot
 
 from pretrain.trainer import Trainer
 
@@ -28,26 +24,19 @@ def snapshots(t: Trainer, count: int, updates: int, episodes: int) -> list[float
     for k in range(count):
         if k:
             for _ in range(updates):
-                batch = t.buffer.sample(t.cfg.batch_size, generator=t.generator)
-                t.agent.update(batch, std=t.std(), generator=t.generator)
+                t.update()
         returns.append(t.evaluate(episodes))
         print(f"snapshot {k:3d} (+{k * updates:4d} updates): {returns[-1]:7.1f}", flush=True)
     return returns
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run", help="a run directory holding config.json and resume.safetensors")
+    p = run_snapshot.parser(__doc__)
     p.add_argument("--snapshots", type=int, default=20)
     p.add_argument("--updates", type=int, default=10, help="replay updates between snapshots")
     p.add_argument("--episodes", type=int, default=2, help="evaluation starts per snapshot")
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    t = Trainer.from_run(args.run)
-    print(describe())
-    print(f"command: python {' '.join(sys.argv)}")
+    t = run_snapshot.load(args)
     print(f"snapshot at env step {t.env_step}; greedy on {args.episodes} evaluation starts")
     r = np.array(snapshots(t, args.snapshots, args.updates, args.episodes))
     print(f"{len(r)} snapshots: mean {r.mean():.1f}, std {r.std():.1f}, min {r.min():.1f}, "

@@ -217,9 +217,7 @@ class Trainer:
 
                 if not seeding and self.agent_step % cfg.update_every == 0:
                     try:
-                        batch = self.buffer.sample(cfg.batch_size, generator=self.generator)
-                        metrics = self.agent.update(batch, std=self.std(),
-                                                    generator=self.generator)
+                        metrics = self.update()
                     except NonFiniteLossError as exc:
                         raise NonFiniteLossError(
                             f"{exc} at env step {self.env_step}; stopped without overwriting the "
@@ -276,6 +274,11 @@ class Trainer:
         same evaluation starts: a diagnostic, it draws from the trainer's generator.
         """
         return float(np.mean(self.evaluate_episodes(episodes, explore=explore)))
+
+    def update(self) -> dict[str, float]:
+        """One agent update from a replay batch, as the loop makes every ``update_every`` steps."""
+        batch = self.buffer.sample(self.cfg.batch_size, generator=self.generator)
+        return self.agent.update(batch, std=self.std(), generator=self.generator)
 
     def eval_seed(self, i: int) -> int:
         """The env seed of evaluation episode ``i``: every evaluation reuses the same starts."""
