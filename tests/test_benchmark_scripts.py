@@ -125,3 +125,31 @@ def test_probe_state_of_a_dmc_env_is_its_state_observation() -> None:
     values = np.concatenate([np.ravel(v) for v in obs.values()])  # a dict of arrays
     state = latent_probe.dmc_state(env)
     assert state.shape == values.shape and np.allclose(np.sort(state), np.sort(values))
+
+
+def test_run_summary_bins_losses_and_counts_evaluations_above_random(tmp_path: Path,
+                                                                      capsys) -> None:
+    import json
+
+    run_summary = _load("run_summary")
+    (tmp_path / "losses.csv").write_text(
+        "env_step,loss/consistency,loss/model_grad_norm,loss/state,loss/reward\n"
+        "800,9.0,1.0,1.0,8.0\n1600,7.0,1.0,1.0,6.0\n2400,3.0,1.0,0.5,2.5\n3200,1.0,1.0,0.5,0.5\n")
+    (tmp_path / "episodes.csv").write_text(
+        "env_step,episode,return,seeding\n1000,1,900,1\n2000,2,100,0\n3000,3,300,0\n4000,4,500,0\n")
+    (tmp_path / "eval.csv").write_text("env_step,eval_return\n2000,150\n4000,420\n")
+    baseline = tmp_path / "random.json"
+    baseline.write_text(json.dumps({"returns": [200.0, 300.0, 250.0]}))
+    assert run_summary.main([str(tmp_path), "--every", "2000", "--random", str(baseline)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    first, second = lines[2].split(), lines[3].split()
+    # consistency medians 8.0 then 2.0; the seed episode's 900 is not a training return
+    assert first[:2] == ["0-2000", "8.000"] and first[-2:] == ["100", "150"]
+    assert second[:2] == ["2000-4000", "2.000"] and second[-2:] == ["400", "420"]
+    assert lines[-1].endswith("above the mean 1 / 2, above the best 1 / 2")
+
+
+def test_run_summary_refuses_a_folder_that_is_not_a_run(tmp_path: Path) -> None:
+    run_summary = _load("run_summary")
+    with pytest.raises(FileNotFoundError, match="run directory"):
+        run_summary.main([str(tmp_path)])

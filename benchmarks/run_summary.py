@@ -1,0 +1,108 @@
+"""A run's learning, bin by bin: logged losses falling, returns against random actions.
+
+    python benchmarks/run_summary.py results/learning/cartpole-balance/ddpg-pixels-seed1 \
+        --random results/random/cartpole-balance-repeat8.json
+
+For each run directory (as written by ``benchmarks/learning.py``), splits the env steps into
+bins of ``--every`` and prints, per bin: the median of each logged loss in ``losses.csv`` (one
+row per 100 agent steps), the mean return of the training episodes that ended in it
+(``episodes.csv``, random seed episodes left out) and the evaluations in it (``eval.csv``).
+With ``--random`` (a ``benchmarks/random_baseline.py`` JSON), the last line counts the
+evaluations above the random policy's mean and above its best episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file, empty if it does not exist."""
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def binned(rows: list[dict[str, str]], key: str, every: int,
+           reduce: str = "median") -> dict[int, float]:
+    """``{bin start: median (or mean) of key}`` over rows, binned by ``env_step // every``.
+
+    A row logged exactly at a multiple closes the bin before it (an evaluation at 5000 belongs
+    with the steps that led to it).
+
+    Example:
+        >>> rows = [{"env_step": s, "v": v} for s, v in [(100, 4), (900, 2), (1000, 3), (1500, 1)]]
+        >>> binned(rows, "v", 1000)
+        {0: 3.0, 1000: 1.0}
+    """
+    groups: dict[int, list[float]] = defaultdict(list)
+    for row in rows:
+        if row.get(key, "") in ("", None):
+            continue
+        step = int(float(row["env_step"]))
+        groups[(step - 1) // every * every].append(float(row[key]))
+    fn = np.median if reduce == "median" else np.mean
+    return {start: float(fn(values)) for start, values in sorted(groups.items())}
+
+
+def summarize(run: Path, every: int, random_returns: list[float] | None = None) -> list[str]:
+    """The printed lines for one run directory."""
+    losses = read_rows(run / "losses.csv")
+    episodes = [r for r in read_rows(run / "episodes.csv") if r.get("seeding", "0") == "0"]
+    evals = read_rows(run / "eval.csv")
+    if not losses and not evals:
+        raise FileNotFoundError(f"{run} has neither losses.csv nor eval.csv; pass a run directory "
+                                "written by benchmarks/learning.py or python -m pretrain")
+    keys = [k for k in (losses[0] if losses else {}) if k.startswith("loss/")
+            and k != "loss/model_grad_norm" and not k.startswith("loss/critic")
+            and not k.startswith("loss/actor")]
+    columns = {k: binned(losses, k, every) for k in keys}
+    train = binned(episodes, "return", every, reduce="mean")
+    evaluations: dict[int, list[str]] = defaultdict(list)
+    for row in evals:
+        step = int(float(row["env_step"]))
+        evaluations[(step - 1) // every * every].append(f"{float(row['eval_return']):.0f}")
+    starts = sorted(set().union(*columns.values(), train, evaluations))
+    names = [k.removeprefix("loss/") for k in keys]
+    lines = [f"{run}", "env steps     " + "".join(f"{n:>13}" for n in names)
+             + "   train return   eval"]
+    for start in starts:
+        cells = "".join(f"{columns[k][start]:13.3f}" if start in columns[k] else " " * 13
+                        for k in keys)
+        ret = f"{train[start]:15.0f}" if start in train else " " * 15
+        lines.append(f"{start:>6}-{start + every:<6} {cells}{ret}   "
+                     f"{' '.join(evaluations.get(start, []))}")
+    if random_returns:
+        mean, best = float(np.mean(random_returns)), float(np.max(random_returns))
+        scores = [float(r["eval_return"]) for r in evals]
+        lines.append(f"random actions: mean {mean:.0f}, best {best:.0f} of {len(random_returns)} "
+                     f"episodes; evaluations above the mean {sum(s > mean for s in scores)} / "
+                     f"{len(scores)}, above the best {sum(s > best for s in scores)} / "
+                     f"{len(scores)}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run directories holding losses.csv and eval.csv")
+    p.add_argument("--every", type=int, default=5000, help="env steps per bin")
+    p.add_argument("--random", type=Path, help="random_baseline.py JSON of the same task")
+    args = p.parse_args(argv)
+    random_returns = None
+    if args.random is not None:
+        random_returns = [float(r) for r in json.loads(args.random.read_text())["returns"]]
+    for run in map(Path, args.runs):
+        print("\n".join(summarize(run, args.every, random_returns)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
