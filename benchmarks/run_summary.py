@@ -16,10 +16,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from provenance import git_revision
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -99,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     random_returns = None
     if args.random is not None:
         random_returns = [float(r) for r in json.loads(args.random.read_text())["returns"]]
+    print(f"command: python benchmarks/run_summary.py {' '.join(argv or sys.argv[1:])}\n"
+          f"git revision: {git_revision()} (each run's own commands, revisions and machine: "
+          "its provenance.json)")
     for run in map(Path, args.runs):
         print("\n".join(summarize(run, args.every, random_returns)))
     return 0

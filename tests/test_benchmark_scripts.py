@@ -142,7 +142,8 @@ def test_run_summary_bins_losses_and_counts_evaluations_above_random(tmp_path: P
     baseline.write_text(json.dumps({"returns": [200.0, 300.0, 250.0]}))
     assert run_summary.main([str(tmp_path), "--every", "2000", "--random", str(baseline)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    first, second = lines[2].split(), lines[3].split()
+    assert lines[0].startswith("command: python benchmarks/run_summary.py")
+    first, second = lines[4].split(), lines[5].split()
     # consistency medians 8.0 then 2.0; the seed episode's 900 is not a training return
     assert first[:2] == ["0-2000", "8.000"] and first[-2:] == ["100", "150"]
     assert second[:2] == ["2000-4000", "2.000"] and second[-2:] == ["400", "420"]
