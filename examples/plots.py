@@ -62,18 +62,24 @@ def find_csvs(paths: Sequence[str | Path]) -> list[Path]:
 
 
 def _run_label(csv_path: Path) -> tuple[str, str, str]:
-    """``(task, mode, seed)`` of a pipeline eval.csv, from its config.json or its path."""
-    config = csv_path.parent / "config.json"
+    """``(task, label, seed)`` of a pipeline eval.csv.
+
+    The label is the run directory's name without its ``-seed<S>`` suffix (``ddpg-bf16-seed2``
+    is ``ddpg-bf16``), so the seeds of one variant are averaged together and two variants of a
+    task never merge; task and seed come from the run's config.json when it has one.
+    """
+    run = csv_path.parent
+    match = re.fullmatch(r"(.*?)-?seed(\d+)", run.name)
+    label, seed = (match.group(1) or "run", match.group(2)) if match else (run.name, run.name)
+    task = run.parent.name if match else run.name
+    config = run / "config.json"
     if config.is_file():
         cfg = json.loads(config.read_text())
-        env = str(cfg.get("env", "?"))
-        task = env.split("/")[-1].rsplit("-v", 1)[0]
-        mode = str(cfg.get("mode", "ddpg")) + ("-pixels" if cfg.get("pixels") else "")
-        return task, mode, str(cfg.get("seed", csv_path.parent.name))
-    match = re.fullmatch(r"(.*?)-?seed(\d+)", csv_path.parent.name)
-    if match:
-        return csv_path.parent.parent.name, match.group(1) or "run", match.group(2)
-    return csv_path.parent.name, "run", csv_path.parent.name
+        task = str(cfg.get("env", task)).split("/")[-1].rsplit("-v", 1)[0]
+        seed = str(cfg.get("seed", seed))
+        if not match:
+            label = str(cfg.get("mode", "ddpg")) + ("-pixels" if cfg.get("pixels") else "")
+    return task, label, seed
 
 
 def load_runs(paths: Sequence[str | Path]) -> dict[str, dict[str, dict[str, np.ndarray]]]:

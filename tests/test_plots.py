@@ -63,6 +63,18 @@ def test_curves_average_seeds_by_task_and_mode(tmp_path) -> None:
     np.testing.assert_allclose(std, 25.0)
 
 
+def test_variants_of_a_task_are_drawn_apart_not_merged_by_seed(tmp_path) -> None:
+    root = fake_learning_runs(tmp_path / "learning")
+    rows = [{"env_step": s, "eval_return": 999.0} for s in (1000, 2000)]
+    write_csv(root / "cartpole-swingup" / "ddpg-bf16-seed1" / "eval.csv", rows)
+    (root / "cartpole-swingup" / "ddpg-bf16-seed1" / "config.json").write_text(json.dumps(
+        {"env": "dm_control/cartpole-swingup-v0", "mode": "ddpg", "seed": 1, "bf16": True}))
+    runs = plots.load_runs([root])["cartpole-swingup"]
+    assert set(runs) == {"ddpg", "ddpg-bf16", "dynamics"}
+    assert set(runs["ddpg"]) == {"1", "2"} and runs["ddpg"]["1"][0, 1] == 10.0  # not the 999
+    np.testing.assert_array_equal(runs["ddpg-bf16"]["1"][:, 1], [999.0, 999.0])
+
+
 def test_mean_band_interpolates_onto_the_common_range() -> None:
     seeds = {"1": np.array([[0.0, 0.0], [10.0, 10.0]]), "2": np.array([[5.0, 0.0], [15.0, 0.0]])}
     steps, mean, _ = plots.mean_band(seeds)
