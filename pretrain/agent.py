@@ -25,7 +25,8 @@ from torch import nn
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.policy import Actor, Critic
 
-__all__ = ["Actor", "Critic", "Agent", "NonFiniteLossError", "linear_schedule"]
+__all__ = ["Actor", "Critic", "Agent", "NonFiniteLossError", "linear_schedule",
+           "model_optimizer", "straight_through_clamp"]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -43,6 +44,51 @@ def linear_schedule(init: float, final: float, duration: int, step: int) -> floa
     return init + mix * (final - init)
 
 
+def straight_through_clamp(x: torch.Tensor, low: float = -1.0, high: float = 1.0
+                           ) -> torch.Tensor:
+    """``x`` clamped to ``[low, high]`` in the forward pass, the identity in the backward pass.
+
+    A hard clamp passes no gradient to an element past the bound; this one passes the gradient
+    of the clamped value on unchanged (a straight-through estimator), as the authors' actor
+    loss does.
+
+    Example:
+        >>> x = torch.tensor([0.5, 1.5], requires_grad=True)
+        >>> y = straight_through_clamp(x)
+        >>> y.sum().backward()
+        >>> y.tolist(), x.grad.tolist()
+        ([0.5, 1.0], [1.0, 1.0])
+    """
+    return x - x.detach() + x.detach().clamp(low, high)
+
+
+def model_optimizer(model: WorldModel, *, lr: float, weight_decay: float) -> torch.optim.Adam:
+    """Adam over the world model's trained parameters, in two parameter groups.
+
+    - group 0, ``decayed`` (``weight_decay``): the encoder, the dynamics and the reward head,
+      i.e. the encoder plus the whole latent model (the authors' "transition"), as the authors
+      decay them;
+    - group 1, ``not decayed`` (weight decay 0): the inverse-dynamics head when the model has
+      one (the authors' code has none), else empty.
+
+    The momentum encoder is not in either: no gradient trains it. The flat parameter order
+    (encoder, dynamics, reward head, inverse dynamics) is the order of earlier versions, which
+    put the reward head in group 1; :func:`pretrain.resume.optimizer_from_tensors` loads their
+    states into these groups.
+
+    Example:
+        >>> model = WorldModel((4,), 2, latent_dim=8, hidden_dims=(16, 16))
+        >>> [g["weight_decay"] for g in model_optimizer(model, lr=1e-3,
+        ...                                              weight_decay=1e-6).param_groups]
+        [1e-06, 0.0]
+    """
+    decayed = [*model.encoder.parameters(), *model.dynamics.parameters(),
+               *model.reward_head.parameters()]
+    plain = [] if model.inverse_dynamics is None else list(model.inverse_dynamics.parameters())
+    return torch.optim.Adam([{"params": decayed, "weight_decay": weight_decay},
+                             {"params": plain, "weight_decay": 0.0}], lr=lr)
+
+
 class Agent:
     """World model plus DDPG actor/critic, with their optimisers and update rule.
 
@@ -52,7 +98,8 @@ class Agent:
         latent_dim: Latent size.
         hidden_dim: Width of all MLPs.
         lr: Adam learning rate.
-        weight_decay: Adam weight decay of the world model's encoder and dynamics.
+        weight_decay: Adam weight decay of the world model's encoder, dynamics and reward head
+            (see :func:`model_optimizer`).
         grad_clip: Global grad-norm clip of the world model.
         horizon, rho, state_coef, reward_coef, loss: The consistency objective.
         tau: EMA rate of momentum encoder and target critic.
@@ -94,14 +141,7 @@ class Agent:
             obs_shape, action_dim, latent_dim=latent_dim, hidden_dims=(hidden_dim, hidden_dim),
             inverse_dynamics=inverse_dynamics,
         ).to(self.device)
-        wd_params = [*self.model.encoder.parameters(), *self.model.dynamics.parameters()]
-        other = [*self.model.reward_head.parameters()]
-        if self.model.inverse_dynamics is not None:
-            other += list(self.model.inverse_dynamics.parameters())
-        self.model_optim = torch.optim.Adam(
-            [{"params": wd_params, "weight_decay": weight_decay},
-             {"params": other, "weight_decay": 0.0}], lr=lr,
-        )
+        self.model_optim = model_optimizer(self.model, lr=lr, weight_decay=weight_decay)
         self.policy = policy
         if policy:
             self.actor = Actor(latent_dim, action_dim, hidden_dim).to(self.device)
@@ -193,11 +233,15 @@ class Agent:
         out.update({f"loss/{k}": float(v) for k, v in parts.items()})
         return out
 
-    def _smoothed(self, z: torch.Tensor, std: float,
-                  generator: torch.Generator | None) -> torch.Tensor:
+    def _smoothed(self, z: torch.Tensor, std: float, generator: torch.Generator | None, *,
+                  straight_through: bool = False) -> torch.Tensor:
+        """``pi(z)`` plus Gaussian noise of ``std`` clipped at ``std_clip``, clamped to
+        ``[-1, 1]``; ``straight_through`` clamps with :func:`straight_through_clamp`, so samples
+        pushed past the bound keep their gradient (the actor loss)."""
         mean = self.actor(z)
         noise = (torch.randn(mean.shape, generator=generator, device=mean.device) * std)
-        return (mean + noise.clamp(-self.std_clip, self.std_clip)).clamp(-1.0, 1.0)
+        sample = mean + noise.clamp(-self.std_clip, self.std_clip)
+        return straight_through_clamp(sample) if straight_through else sample.clamp(-1.0, 1.0)
 
     def update_critic(self, z: torch.Tensor, z_next: torch.Tensor, batch: Any, std: float,
                       generator: torch.Generator | None) -> dict[str, float]:
@@ -218,12 +262,15 @@ class Agent:
 
     def update_actor(self, z: torch.Tensor, std: float,
                      generator: torch.Generator | None) -> dict[str, float]:
-        """Deterministic policy gradient through ``min(Q1, Q2)``; the critic is not stepped."""
+        """Deterministic policy gradient through ``min(Q1, Q2)``; the critic is not stepped.
+
+        The smoothed action is clamped to ``[-1, 1]`` straight-through: a sample past the bound
+        still passes the critic's gradient to the actor."""
         z = z.detach()  # the actor never trains the encoder
         self.critic.requires_grad_(False)
         try:
             with self._autocast():
-                q1, q2 = self.critic(z, self._smoothed(z, std, generator))
+                q1, q2 = self.critic(z, self._smoothed(z, std, generator, straight_through=True))
                 loss = -torch.min(q1, q2).float().mean()
             _check_finite(loss, "loss/actor")
             self.actor_optim.zero_grad(set_to_none=True)

@@ -66,7 +66,16 @@ def optimizer_to_tensors(prefix: str, optim: torch.optim.Optimizer
 
 def optimizer_from_tensors(prefix: str, optim: torch.optim.Optimizer,
                            tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
-    """Restores what :func:`optimizer_to_tensors` produced into ``optim``."""
+    """Restores what :func:`optimizer_to_tensors` produced into ``optim``.
+
+    A state saved with the same parameters split into other parameter groups (same flat order,
+    e.g. before the reward head joined the decayed group) is regrouped: each parameter keeps
+    its saved state, and the groups' hyperparameters are those ``optim`` was built with.
+
+    Raises:
+        ValueError: If the saved state holds another number of parameters, or a state tensor
+            whose shape is not its parameter's.
+    """
     state: dict[int, dict[str, Any]] = {}
     for name, value in tensors.items():
         if name.startswith(prefix + "."):
@@ -77,4 +86,29 @@ def optimizer_from_tensors(prefix: str, optim: torch.optim.Optimizer,
     # JSON turned tuples (Adam's betas) into lists; give them back as the optimiser made them.
     groups = [{k: tuple(v) if isinstance(v, list) and k != "params" else v
                for k, v in group.items()} for group in meta["param_groups"]]
+    if [len(g["params"]) for g in groups] != [len(g["params"]) for g in optim.param_groups]:
+        state, groups = _regrouped(optim, state, groups)
     optim.load_state_dict({"state": state, "param_groups": groups})
+
+
+def _regrouped(optim: torch.optim.Optimizer, state: dict[int, dict[str, Any]],
+               groups: list[dict[str, Any]]) -> tuple[dict[int, dict[str, Any]], list[dict]]:
+    """Saved per-parameter state moved onto ``optim``'s own groups, by flat parameter order."""
+    saved_ids = [pid for group in groups for pid in group["params"]]
+    current = optim.state_dict()["param_groups"]
+    current_ids = [pid for group in current for pid in group["params"]]
+    params = [p for group in optim.param_groups for p in group["params"]]
+    if len(saved_ids) != len(current_ids):
+        raise ValueError(f"the saved optimiser state holds {len(saved_ids)} parameters, the "
+                         f"optimiser {len(current_ids)}; it was saved for another model")
+    moved: dict[int, dict[str, Any]] = {}
+    for old, new, param in zip(saved_ids, current_ids, params, strict=True):
+        if old not in state:
+            continue
+        for key, value in state[old].items():
+            if torch.is_tensor(value) and value.dim() > 0 and value.shape != param.shape:
+                raise ValueError(f"saved optimiser state {key!r} of parameter {old} has shape "
+                                 f"{tuple(value.shape)}, the parameter {tuple(param.shape)}; "
+                                 "it was saved for another model")
+        moved[new] = state[old]
+    return moved, current

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import pytest
 import torch
 from torch import nn
 
-from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
+from latentwrap.model import consistency_loss
+from pretrain.agent import Agent, NonFiniteLossError, linear_schedule, straight_through_clamp
 from pretrain.buffer import Batch
+from pretrain.resume import optimizer_from_tensors, optimizer_to_tensors
 
 torch.set_num_threads(1)
 
@@ -145,16 +150,19 @@ def test_actor_update_does_not_step_or_grad_the_critic() -> None:
 
 
 # ------------------------------------------------------------------------- optimisers
-def test_weight_decay_only_on_encoder_and_dynamics() -> None:
-    agent = make_agent(weight_decay=1e-6, inverse_dynamics=True)
+@pytest.mark.parametrize("inverse", [True, False])
+def test_weight_decay_on_encoder_dynamics_and_reward_head(inverse: bool) -> None:
+    agent = make_agent(weight_decay=1e-6, inverse_dynamics=inverse)
     groups = agent.model_optim.param_groups
     ids = [{id(p) for p in g["params"]} for g in groups]
-    wd_expected = {id(p) for m in (agent.model.encoder, agent.model.dynamics)
-                   for p in m.parameters()}
-    other_expected = {id(p) for m in (agent.model.reward_head, agent.model.inverse_dynamics)
-                      for p in m.parameters()}
+    wd_expected = {id(p) for m in (agent.model.encoder, agent.model.dynamics,
+                                   agent.model.reward_head) for p in m.parameters()}
+    other_expected = set()
+    if inverse:
+        other_expected = {id(p) for p in agent.model.inverse_dynamics.parameters()}
     decayed = set().union(*(i for i, g in zip(ids, groups, strict=True) if g["weight_decay"]))
     plain = set().union(*(i for i, g in zip(ids, groups, strict=True) if not g["weight_decay"]))
+    assert {id(p) for p in agent.model.reward_head.parameters()} <= decayed
     assert decayed == wd_expected
     assert plain == other_expected
     assert {g["weight_decay"] for g in groups if g["weight_decay"]} == {1e-6}
@@ -164,6 +172,59 @@ def test_weight_decay_only_on_encoder_and_dynamics() -> None:
         assert all(g["weight_decay"] == 0 for g in optim.param_groups)
     for optim in agent.optimizers().values():
         assert all(g["lr"] == 3e-4 for g in optim.param_groups)
+
+
+def old_grouped_model_optimizer(agent: Agent) -> torch.optim.Adam:
+    """The model optimiser as earlier versions built it: no weight decay on the reward head."""
+    m = agent.model
+    plain = [*m.reward_head.parameters()]
+    if m.inverse_dynamics is not None:
+        plain += list(m.inverse_dynamics.parameters())
+    return torch.optim.Adam(
+        [{"params": [*m.encoder.parameters(), *m.dynamics.parameters()], "weight_decay": 1e-6},
+         {"params": plain, "weight_decay": 0.0}], lr=3e-4)
+
+
+@pytest.mark.parametrize("inverse", [True, False])
+def test_a_state_saved_in_the_old_grouping_loads_into_the_new_groups(inverse: bool) -> None:
+    agent = make_agent(weight_decay=1e-6, inverse_dynamics=inverse)
+    old = old_grouped_model_optimizer(agent)
+    for seed in range(2):  # moments and step counts to carry over
+        batch = make_batch(seed)
+        loss, _ = consistency_loss(agent.model, batch.obs, batch.actions, batch.rewards,
+                                   mask=batch.mask)
+        old.zero_grad()
+        loss.backward()
+        old.step()
+    tensors, meta = optimizer_to_tensors("optim.model", old)
+    meta = json.loads(json.dumps(meta))  # as the resume file keeps it
+    optimizer_from_tensors("optim.model", agent.model_optim, tensors, meta)
+
+    new = agent.model_optim
+    assert [len(g["params"]) for g in new.param_groups] != [
+        len(g["params"]) for g in old.param_groups]
+    for group in old.param_groups:
+        for p in group["params"]:  # each parameter keeps its own moments and step count
+            assert set(new.state[p]) == set(old.state[p]) == {"step", "exp_avg", "exp_avg_sq"}
+            for key, value in old.state[p].items():
+                assert torch.equal(new.state[p][key], value), key
+    reward = {id(p) for p in agent.model.reward_head.parameters()}
+    decayed = [g for g in new.param_groups if reward & {id(p) for p in g["params"]}]
+    assert len(decayed) == 1 and decayed[0]["weight_decay"] == 1e-6
+    assert {id(p) for p in decayed[0]["params"]} >= reward
+    agent.update_model(make_batch(3).obs, make_batch(3))  # and training goes on from it
+    assert all(float(new.state[p]["step"]) == 3 for g in new.param_groups for p in g["params"])
+
+
+def test_an_optimizer_state_of_another_model_is_refused() -> None:
+    donor = make_agent(inverse_dynamics=True)
+    batch = make_batch()
+    donor.update_model(batch.obs, batch)
+    tensors, meta = optimizer_to_tensors("optim.model", donor.model_optim)
+    agent = make_agent(inverse_dynamics=False)
+    with pytest.raises(ValueError, match=r"holds \d+ parameters, the optimiser \d+"):
+        optimizer_from_tensors("optim.model", agent.model_optim, tensors,
+                               json.loads(json.dumps(meta)))
 
 
 def test_model_gradient_is_clipped_at_grad_clip(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -261,6 +322,54 @@ def test_target_policy_noise_is_clipped_at_std_clip() -> None:
         small = agent._smoothed(z, 0.01, torch.Generator().manual_seed(1)) - mean
     assert small.std().item() == pytest.approx(0.01, rel=0.1)
     assert small.abs().max() < 0.3
+
+
+def test_straight_through_clamp_clamps_forward_and_passes_gradient_back() -> None:
+    x = torch.tensor([-1.7, -0.2, 0.9, 1.3], requires_grad=True)
+    y = straight_through_clamp(x)
+    assert y.tolist() == pytest.approx([-1.0, -0.2, 0.9, 1.0])
+    (y * torch.tensor([1.0, 2.0, 3.0, 4.0])).sum().backward()
+    assert x.grad.tolist() == [1.0, 2.0, 3.0, 4.0]  # a hard clamp: [0, 2, 3, 0]
+
+
+def noise_past_the_bound(margin: float, std: float) -> int:
+    """A generator seed whose first draw puts ``mean = 1 - margin`` past 1 in every dimension."""
+    for seed in range(1000):
+        noise = torch.randn((1, ACTION_DIM), generator=torch.Generator().manual_seed(seed))
+        if (noise * std).min() > margin:
+            return seed
+    raise AssertionError("no such seed")
+
+
+def test_actor_gradient_flows_through_samples_pushed_past_the_bound() -> None:
+    agent = make_agent(std_clip=0.3)
+    mean = 0.95
+    with torch.no_grad():  # the actor's mean action is 0.95 in every dimension, for any z
+        agent.actor.head[-1].weight.zero_()
+        agent.actor.head[-1].bias.fill_(math.atanh(mean))
+    z = torch.randn(1, LATENT)
+    std = 1.0
+    seed = noise_past_the_bound(1.0 - mean, std)
+    bias = agent.actor.head[-1].bias
+
+    # The hard clamp (still the critic target's): every sample is past the bound, no gradient.
+    hard = agent._smoothed(z, std, torch.Generator().manual_seed(seed))
+    assert torch.equal(hard, torch.ones_like(hard))
+    (-torch.min(*agent.critic(z, hard)).mean()).backward()
+    assert torch.count_nonzero(bias.grad) == 0
+    agent.actor.zero_grad(set_to_none=True)
+    agent.critic.zero_grad(set_to_none=True)
+
+    # What the straight-through actor loss must give: dQ/da at the clamped action, times tanh'.
+    a = torch.ones(1, ACTION_DIM, requires_grad=True)
+    dq_da, = torch.autograd.grad(-torch.min(*agent.critic(z, a)).mean(), a)
+    seen: list[torch.Tensor] = []
+    hook = agent.critic.register_forward_hook(lambda m, inp, out: seen.append(inp[1].detach()))
+    agent.update_actor(z, std, torch.Generator().manual_seed(seed))
+    hook.remove()
+    assert torch.equal(seen[0], torch.ones(1, ACTION_DIM))  # clamped value forward
+    assert torch.count_nonzero(bias.grad) == ACTION_DIM
+    torch.testing.assert_close(bias.grad, dq_da[0] * (1 - mean ** 2), rtol=1e-4, atol=1e-7)
 
 
 def test_critic_target_actions_use_clipped_noise() -> None:
