@@ -72,7 +72,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     d = Config()
     p.add_argument("--env", default=None, help=f"Gymnasium env id (default {d.env})")
-    p.add_argument("--steps", default=None, type=_count, help=f"env steps (default {d.steps})")
+    p.add_argument("--steps", default=None, type=_count,
+                   help="env steps (default by preset: 500k easy, 1M medium, 5M hard)")
     p.add_argument("--seed", default=None, type=int, help=f"seed (default {d.seed})")
     p.add_argument("--out", default=None, help=f"output directory (default {d.out})")
     p.add_argument("--mode", default=None, choices=["ddpg", "dynamics"],

@@ -1,11 +1,11 @@
 """The pretraining configuration: every hyperparameter of the TCRL paper's table, with its default,
-and the per-task presets (std schedule, latent dim, planning action repeat).
+and the per-task presets (run length, std schedule, latent dim, planning action repeat).
 
 Example:
     >>> from pretrain.config import Config
     >>> cfg = Config(env="dm_control/walker-run-v0").resolved()
-    >>> cfg.preset, cfg.std_final, cfg.std_duration, cfg.latent_dim
-    ('medium', 0.1, 150000, 50)
+    >>> cfg.preset, cfg.steps, cfg.std_final, cfg.std_duration, cfg.latent_dim
+    ('medium', 1000000, 0.1, 150000, 50)
 """
 
 from __future__ import annotations
@@ -16,12 +16,16 @@ from typing import Any
 
 __all__ = ["Config", "PRESETS", "task_name", "default_preset"]
 
-#: Policy std schedules ``(init, final, duration in env steps)``; the authors count 50 / 150 /
-#: 500 episodes of 1000 env steps.
+#: Run length, policy std schedule ``(init, final, duration in env steps)`` and latent size by
+#: task group; the authors count 500 / 1,000 / 5,000 training episodes and std schedules of
+#: 50 / 150 / 500 episodes, of 1000 env steps each.
 PRESETS: dict[str, dict[str, Any]] = {
-    "easy": {"std_init": 1.0, "std_final": 0.1, "std_duration": 50_000, "latent_dim": 50},
-    "medium": {"std_init": 1.0, "std_final": 0.1, "std_duration": 150_000, "latent_dim": 50},
-    "hard": {"std_init": 1.0, "std_final": 0.2, "std_duration": 500_000, "latent_dim": 100},
+    "easy": {"steps": 500_000, "std_init": 1.0, "std_final": 0.1, "std_duration": 50_000,
+             "latent_dim": 50},
+    "medium": {"steps": 1_000_000, "std_init": 1.0, "std_final": 0.1, "std_duration": 150_000,
+               "latent_dim": 50},
+    "hard": {"steps": 5_000_000, "std_init": 1.0, "std_final": 0.2, "std_duration": 500_000,
+             "latent_dim": 100},
 }
 
 _EASY = {
@@ -67,8 +71,9 @@ class Config:
 
     env: str = "dm_control/cartpole-swingup-v0"
     """Gymnasium id with a Box action space (DMC ids via shimmy)."""
-    steps: int = 500_000
-    """Environment steps to train for (counted after action repeat, as the paper's x-axes)."""
+    steps: int | None = None
+    """Environment steps to train for (counted after action repeat, as the paper's x-axes);
+    ``None`` takes the preset's: 500k (easy), 1M (medium), 5M (hard)."""
     seed: int = 1
     """Seeds torch, the random actions, the replay sampling and the env resets."""
     out: str = "runs/default"
@@ -99,7 +104,8 @@ class Config:
     lr: float = 3e-4
     """Adam learning rate (model, actor, critic)."""
     weight_decay: float = 1e-6
-    """Adam weight decay, on the encoder and dynamics only."""
+    """Adam weight decay, on the encoder, dynamics and reward head (not the inverse dynamics, the
+    actor or the critic)."""
     grad_clip: float = 10.0
     """Global grad-norm clip of the world model."""
     horizon: int = 5
@@ -132,6 +138,10 @@ class Config:
     """Env steps between evaluations (and checkpoints)."""
     eval_episodes: int = 10
     """Episodes per evaluation, acting with the mean action (greedy plan in dynamics mode)."""
+    eval_fixed_starts: bool = False
+    """Start every evaluation from the same ``eval_episodes`` seeded starts; by default each
+    evaluation takes the next starts of a stream seeded by ``seed`` (as the authors' evaluation
+    env, whose episodes go on)."""
     bf16: bool = False
     """Run the updates' matrix products in bfloat16 autocast (opt-in; fp32 by default)."""
     pixels: bool = False

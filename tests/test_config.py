@@ -93,10 +93,46 @@ def test_overrides_win_over_presets() -> None:
         "hard", 0.2, 500_000, 100)
 
 
+@pytest.mark.parametrize(("env", "steps"), [
+    ("dm_control/cartpole-swingup-v0", 500_000),
+    ("dm_control/walker-walk-v0", 500_000),
+    ("dm_control/walker-run-v0", 1_000_000),
+    ("dm_control/reacher-easy-v0", 1_000_000),
+    ("dm_control/dog-run-v0", 5_000_000),
+    ("dm_control/humanoid-walk-v0", 5_000_000),
+    ("Pendulum-v1", 500_000),
+])
+def test_run_length_by_preset(env: str, steps: int) -> None:
+    assert Config().steps is None
+    cfg = Config(env=env).resolved()
+    assert cfg.steps == steps and cfg.steps == PRESETS[cfg.preset]["steps"]
+    assert cfg.steps == {"easy": 500, "medium": 1_000, "hard": 5_000}[cfg.preset] * 1000
+
+
+def test_explicit_steps_win_over_the_preset() -> None:
+    assert Config(env="dm_control/dog-run-v0", steps=30_000).resolved().steps == 30_000
+    chosen = Config(env="dm_control/cartpole-swingup-v0", preset="hard").resolved()
+    assert chosen.steps == 5_000_000  # a chosen preset brings its run length
+
+
+@pytest.mark.parametrize(("argv", "steps"), [
+    (["--env", "dm_control/walker-run-v0"], 1_000_000),
+    (["--env", "dm_control/dog-run-v0"], 5_000_000),
+    (["--env", "dm_control/cartpole-swingup-v0", "--set", "preset=medium"], 1_000_000),
+    (["--env", "dm_control/dog-run-v0", "--steps", "2e4"], 20_000),
+    (["--env", "dm_control/dog-run-v0", "--set", "steps=3000"], 3_000),
+])
+def test_command_line_steps_default_by_preset(argv: list[str], steps: int) -> None:
+    from pretrain.__main__ import parse_args
+
+    cfg, _, _ = parse_args(argv)
+    assert cfg.resolved().steps == steps
+
+
 def test_resolved_is_a_copy_and_idempotent() -> None:
     cfg = Config(env="dm_control/walker-run-v0")
     resolved = cfg.resolved()
-    assert cfg.preset is None and cfg.latent_dim is None
+    assert cfg.preset is None and cfg.latent_dim is None and cfg.steps is None
     assert resolved.resolved() == resolved
 
 
