@@ -1,5 +1,6 @@
-"""The result-summarising benchmark scripts: the learning table, the latent probe's fit, the
-reacher targets' reader and the op-time breakdown."""
+"""The result-summarising scripts: from ``benchmarks/`` the learning table and the op-time
+breakdown; from ``experiments/`` the latent probe's fit, the reacher targets' reader, the
+snapshot and eval-gap diagnostics, the loss-spike finder and the run summary."""
 
 from __future__ import annotations
 
@@ -12,19 +13,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # the scripts import their provenance helper
+sys.path.insert(0, str(ROOT / "experiments"))  # and the experiments their run_snapshot helper
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+def _load(name: str, folder: str = "experiments"):
+    spec = importlib.util.spec_from_file_location(name, ROOT / folder / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-learning_table = _load("learning_table")
+learning_table = _load("learning_table", "benchmarks")
+op_profile = _load("op_profile", "benchmarks")
 latent_probe = _load("latent_probe")
 reacher_targets = _load("reacher_targets")
-op_profile = _load("op_profile")
+run_snapshot = _load("run_snapshot")
 
 
 def test_learning_table_puts_each_evaluation_in_its_column(tmp_path: Path, capsys) -> None:
@@ -93,10 +96,10 @@ def test_snapshot_stability_updates_between_evaluations(tmp_path: Path) -> None:
     cfg = Config(env="Pendulum-v1", steps=400, seed_episodes=1, batch_size=16, hidden_dim=16,
                  latent_dim=8, eval_every=400, eval_episodes=1, out=str(tmp_path))
     Trainer(cfg, progress=False).run()
-    t = Trainer.from_run(tmp_path)
+    t = run_snapshot.restore(tmp_path)
     before = [p.detach().clone() for p in t.agent.modules()["actor"].parameters()]
     returns = snapshot_stability.snapshots(t, count=3, updates=2, episodes=1)
-    assert len(returns) == 3 and returns[0] == Trainer.from_run(tmp_path).evaluate(1)
+    assert len(returns) == 3 and returns[0] == run_snapshot.restore(tmp_path).evaluate(1)
     after = list(t.agent.modules()["actor"].parameters())
     assert any(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
 
@@ -142,7 +145,7 @@ def test_run_summary_bins_losses_and_counts_evaluations_above_random(tmp_path: P
     baseline.write_text(json.dumps({"returns": [200.0, 300.0, 250.0]}))
     assert run_summary.main([str(tmp_path), "--every", "2000", "--random", str(baseline)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("command: python benchmarks/run_summary.py")
+    assert lines[0].startswith("command: python experiments/run_summary.py")
     first, second = lines[4].split(), lines[5].split()
     # consistency medians 8.0 then 2.0; the seed episode's 900 is not a training return
     assert first[:2] == ["0-2000", "8.000"] and first[-2:] == ["100", "150"]
@@ -154,3 +157,61 @@ def test_run_summary_refuses_a_folder_that_is_not_a_run(tmp_path: Path) -> None:
     run_summary = _load("run_summary")
     with pytest.raises(FileNotFoundError, match="run directory"):
         run_summary.main([str(tmp_path)])
+
+
+def _tiny_run(out: Path, **overrides):
+    from pretrain.config import Config
+    from pretrain.trainer import Trainer
+
+    values = dict(env="Pendulum-v1", steps=200, seed_episodes=1, batch_size=16, hidden_dim=16,
+                  latent_dim=8, eval_every=200, eval_episodes=1, out=str(out))
+    trainer = Trainer(Config(**{**values, **overrides}), progress=False)
+    trainer.run()
+    return trainer
+
+
+def test_run_snapshot_restores_a_run_from_its_directory(tmp_path: Path) -> None:
+    import torch
+
+    trained = _tiny_run(tmp_path)
+    restored = run_snapshot.restore(tmp_path)
+    assert restored.env_step == trained.env_step == 200
+    assert restored.cfg.to_dict() == trained.cfg.to_dict()
+    for name, module in trained.agent.modules().items():
+        mine = restored.agent.modules()[name].state_dict()
+        assert all(torch.equal(mine[k], v) for k, v in module.state_dict().items()), name
+    assert restored.evaluate_episodes(1) == trained.evaluate_episodes(1)
+
+
+def test_run_snapshot_refuses_a_directory_without_a_run(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="no config.json in .*: pass a run directory"):
+        run_snapshot.restore(tmp_path)
+
+
+def test_snapshot_returns_replay_the_next_evaluation_and_explore_from_the_same_starts(
+        tmp_path: Path) -> None:
+    _tiny_run(tmp_path, std_init=1.0, std_final=1.0)
+    t = run_snapshot.restore(tmp_path)
+    seeds = run_snapshot.next_eval_seeds(t, 2)
+    greedy = run_snapshot.returns(t, seeds)
+    assert run_snapshot.returns(t, seeds) == greedy  # replayable: no counter moved
+    assert t.evaluate_episodes(2) == greedy  # what the trainer's evaluation returns
+    assert run_snapshot.returns(t, seeds, explore=True) != greedy
+
+
+def test_eval_gap_episode_learns_only_when_asked(tmp_path: Path) -> None:
+    import torch
+
+    diagnose_eval_gap = _load("diagnose_eval_gap")
+    _tiny_run(tmp_path)
+    t = run_snapshot.restore(tmp_path)
+
+    def actor_unchanged() -> bool:
+        now = t.agent.modules()["actor"].parameters()
+        return all(torch.equal(a, b) for a, b in zip(frozen, now, strict=True))
+
+    frozen = [p.detach().clone() for p in t.agent.modules()["actor"].parameters()]
+    diagnose_eval_gap.episode(t, update=False)
+    assert actor_unchanged()  # the frozen snapshot acts without learning
+    diagnose_eval_gap.episode(t, update=True)
+    assert not actor_unchanged()  # updating as the training loop does

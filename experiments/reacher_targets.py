@@ -1,14 +1,15 @@
 """Which reacher targets a run's snapshot reaches: each evaluation start's return and target.
 
-    python benchmarks/reacher_targets.py results/learning/reacher-easy/ddpg-seed2 --episodes 40
+    python experiments/reacher_targets.py results/learning/reacher-easy/ddpg-seed2 --episodes 40
 
 Loads the run's last resume state (nothing is written), evaluates it greedily on the first
-``--episodes`` evaluation starts (the first 10 are those of every evaluation in the run), and
-prints one row per start: the target's distance from the arm's base and its angle, the arm's
-initial joint angles, and the return. Then the returns grouped by target distance. dm_control's
-reacher places the target at a uniform angle and at a distance uniform in [0.05, 0.20]; the two
-links are 0.12 long each, so near targets need a sharply bent elbow; the reward is 1 while
-the fingertip is within 0.06 of the target centre.
+``--episodes`` starts of its next evaluation (``Trainer.eval_seed``; with the fixed starts the
+figures in ``results/`` were taken with, the first 10 are those of every evaluation in the
+run), and prints one row per start: the target's distance from the arm's base and its angle,
+the arm's initial joint angles, and the return. Then the returns grouped by target distance.
+dm_control's reacher places the target at a uniform angle and at a distance uniform in
+[0.05, 0.20]; the two links are 0.12 long each, so near targets need a sharply bent elbow; the
+reward is 1 while the fingertip is within 0.06 of the target centre.
 """
 
 from __future__ import annotations
@@ -34,12 +35,13 @@ def main() -> None:
     args = p.parse_args()
     t = run_snapshot.load(args)
     probe = make_env(t.cfg.env, action_repeat=t.cfg.action_repeat)
-    returns = t.evaluate_episodes(args.episodes)
+    seeds = run_snapshot.next_eval_seeds(t, args.episodes)
+    returns = run_snapshot.returns(t, seeds)
     print(f"snapshot at env step {t.env_step}; greedy, {args.episodes} evaluation starts")
     print("start  distance  angle  shoulder  elbow  return")
     rows = []
     for i, ret in enumerate(returns):
-        dist, angle, shoulder, elbow = target_of(probe, t.eval_seed(i))
+        dist, angle, shoulder, elbow = target_of(probe, seeds[i])
         rows.append((dist, ret))
         print(f"{i:5d}  {dist:8.3f}  {angle:5.0f}  {shoulder:8.0f}  {elbow:5.0f}  {ret:6.0f}")
     print(f"mean return {np.mean(returns):.1f}; first 10 starts {np.mean(returns[:10]):.1f}; "

@@ -1,6 +1,6 @@
 """A run's learning, bin by bin: logged losses falling, returns against random actions.
 
-    python benchmarks/run_summary.py results/learning/cartpole-balance/ddpg-pixels-seed1 \
+    python experiments/run_summary.py results/learning/cartpole-balance/ddpg-pixels-seed1 \
         --random results/random/cartpole-balance-repeat8.json
 
 For each run directory (as written by ``benchmarks/learning.py``), splits the env steps into
@@ -21,6 +21,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # provenance
 from provenance import git_revision
 
 
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     random_returns = None
     if args.random is not None:
         random_returns = [float(r) for r in json.loads(args.random.read_text())["returns"]]
-    print(f"command: python benchmarks/run_summary.py {' '.join(argv or sys.argv[1:])}\n"
+    print(f"command: python experiments/run_summary.py {' '.join(argv or sys.argv[1:])}\n"
           f"git revision: {git_revision()} (each run's own commands, revisions and machine: "
           "its provenance.json)")
     for run in map(Path, args.runs):

@@ -1,6 +1,6 @@
 """Linear probe: how much of the raw state a checkpoint's latent keeps.
 
-    python benchmarks/latent_probe.py --ckpt results/checkpoints/cartpole-swingup-ddpg-seed1-65k
+    python experiments/latent_probe.py --ckpt results/checkpoints/cartpole-swingup-ddpg-seed1-65k
 
 Collects observations from the checkpoint's own env (``make_env_from_checkpoint``), half the
 episodes with uniform random actions and half with the checkpoint's DDPG actor plus exploration
@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # provenance
 from provenance import cpu_model, git_revision
 
 from latentwrap import WorldModel, load_checkpoint, make_env_from_checkpoint
@@ -141,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     print("held-out R^2 per raw feature: " + " ".join(f"{v:.3f}" for v in r2))
     print(f"control (untrained encoder): held-out R^2 {mean_control:.3f}")
     if args.out:
-        record = {"command": " ".join(["python", "benchmarks/latent_probe.py", *sys.argv[1:]]),
+        record = {"command": " ".join(["python", "experiments/latent_probe.py", *sys.argv[1:]]),
                   "git_revision": git_revision(), "machine": cpu_model(),
                   "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                   "env": ckpt.config["env"].get("id"),

@@ -1,6 +1,6 @@
 """Spikes in runs' logged consistency loss: updates far above the ones logged just before.
 
-    python benchmarks/loss_spikes.py results/learning/cartpole-swingup/dynamics-seed1 [RUN ...]
+    python experiments/loss_spikes.py results/learning/cartpole-swingup/dynamics-seed1 [RUN ...]
 
 For each run directory, reads ``losses.csv`` (one row per 100 agent steps) and prints the env
 steps whose ``loss/consistency`` exceeds ``--ratio`` times the median of the ``--window`` rows

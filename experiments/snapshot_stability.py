@@ -1,10 +1,11 @@
 """How much a run's evaluation depends on which snapshot it catches: consecutive snapshots.
 
-    python benchmarks/snapshot_stability.py results/learning/cartpole-swingup/ddpg-seed2
+    python experiments/snapshot_stability.py results/learning/cartpole-swingup/ddpg-seed2
 
 Loads the run's last resume state (nothing is written), then alternates a greedy evaluation on
-the first ``--episodes`` evaluation starts with ``--updates`` updates drawn from the run's replay
-buffer (as the loop draws them, no new data), ``--snapshots`` times. It prints each snapshot's
+the first ``--episodes`` starts of the snapshot's next evaluation (the same starts each time)
+with ``--updates`` updates drawn from the run's replay buffer (as the loop draws them, no new
+data), ``--snapshots`` times. It prints each snapshot's
 return and the spread across snapshots. Training acts with a model that changes every
 ``update_every`` agent steps, while an evaluation freezes one; if consecutive snapshots a few
 updates apart differ widely, a single evaluation samples that spread.
@@ -20,12 +21,13 @@ from pretrain.trainer import Trainer
 
 def snapshots(t: Trainer, count: int, updates: int, episodes: int) -> list[float]:
     """Greedy mean return of ``count`` snapshots, ``updates`` replay updates apart."""
+    seeds = run_snapshot.next_eval_seeds(t, episodes)  # every snapshot on the same starts
     returns = []
     for k in range(count):
         if k:
             for _ in range(updates):
                 t.update()
-        returns.append(t.evaluate(episodes))
+        returns.append(float(np.mean(run_snapshot.returns(t, seeds))))
         print(f"snapshot {k:3d} (+{k * updates:4d} updates): {returns[-1]:7.1f}", flush=True)
     return returns
 
