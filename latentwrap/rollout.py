@@ -1,0 +1,177 @@
+"""Rolling action sequences out through a world model and summing their discounted rewards:
+the planner's inner loop.
+
+:func:`discounted_returns` is the reference, through the model's own ``step``/``reward``;
+:class:`BufferedRollout` computes the same for a plain ``mlp``-built :class:`WorldModel` in place,
+in buffers reused across calls, which is what makes planning fast on a CPU.
+
+Example:
+    >>> import torch
+    >>> from latentwrap.model import WorldModel
+    >>> model = WorldModel((3,), 1, latent_dim=4, hidden_dims=(8,))
+    >>> z0, actions = torch.zeros(2, 4), torch.zeros(2, 5, 3, 1)  # 2 envs, 5 sequences, 3 steps
+    >>> discounts = [0.9**t for t in range(4)]
+    >>> with torch.no_grad():  # the buffers are written with out=, which autograd refuses
+    ...     fast, _ = BufferedRollout(model)(z0, actions, discounts, last_latent=False)
+    ...     slow, _ = discounted_returns(model, z0, actions, discounts, last_latent=False)
+    >>> fast.shape, bool(torch.allclose(fast, slow, atol=1e-6))
+    (torch.Size([10]), True)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from latentwrap.model import WorldModel
+
+__all__ = ["BufferedRollout", "discounted_returns", "elu_"]
+
+
+def discounted_returns(
+    model: WorldModel,
+    z0: torch.Tensor,
+    actions: torch.Tensor,
+    discounts: list[float],
+    last_latent: bool,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Rolls ``actions`` ``(N, P, H, A)`` out from ``z0`` ``(N, L)`` through ``model.step``.
+
+    Args:
+        model: Any world model with ``step(z, a)`` and ``reward(z, a)``.
+        z0: One latent per env; each of its ``P`` sequences starts there.
+        actions: ``P`` action sequences of ``H`` steps per env.
+        discounts: ``discounts[t]`` weighs the reward of step ``t``.
+        last_latent: Also return the latent after the last step (else the last step predicts
+            only its reward).
+
+    Returns:
+        The discounted reward sums ``(N * P,)`` and the last latent ``(N * P, L)`` or ``None``.
+    """
+    n, p, h, _ = actions.shape
+    z = z0.repeat_interleave(p, dim=0)
+    flat = actions.view(n * p, h, -1)
+    returns = torch.zeros(n * p, device=z.device, dtype=z.dtype)
+    for t in range(h):
+        if t < h - 1 or last_latent:
+            z, r = model.step(z, flat[:, t])
+        else:
+            r = model.reward(z, flat[:, t])  # the last latent is not needed
+        returns.add_(r, alpha=discounts[t])
+    return returns, (z if last_latent else None)
+
+
+def _linear_layers(net: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tensor | None]] | None:
+    """``(weight, bias)`` of an ``mlp``-built net (Linear, ELU(1), ..., Linear), else ``None``."""
+    if not isinstance(net, torch.nn.Sequential) or len(net) % 2 == 0:
+        return None
+    layers = []
+    for i, module in enumerate(net):
+        if i % 2 == 0:
+            if type(module) is not torch.nn.Linear:
+                return None
+            layers.append((module.weight, module.bias))
+        elif type(module) is not torch.nn.ELU or module.alpha != 1.0:
+            return None
+    return layers
+
+
+def elu_(x: torch.Tensor, scratch: torch.Tensor) -> None:
+    """ELU (alpha 1) in place, as ``relu(x) + min(exp(x) - 1, 0)`` through ``scratch``.
+
+    ``F.elu`` evaluates ``expm1``, which torch does not vectorise on the CPU; ``exp`` is, and these
+    four passes over a buffer that stays in cache cost about half of ``F.elu(x, inplace=True)`` at
+    planning sizes. The result differs from ``F.elu`` by at most 6e-8 (the rounding of
+    ``exp(x) - 1`` near 0); NaN stays NaN, ``+inf`` stays ``+inf``, ``-inf`` gives -1.
+    """
+    torch.exp(x, out=scratch)
+    scratch.sub_(1.0).clamp_(max=0.0)
+    x.clamp_(min=0.0).add_(scratch)
+
+
+class BufferedRollout:
+    """``WorldModel.step`` rolled out over preallocated buffers, for the planner's hot loop.
+
+    The same ops as ``model.step`` (one ``(z, a)`` concatenation feeding both heads, then
+    ``addmm`` and ELU per layer, the ELU through :func:`elu_`), so the same numbers as
+    :func:`discounted_returns` to float32 rounding, but written in place into buffers reused
+    across steps, iterations and plans: at planning sizes, fresh multi-megabyte tensors per layer
+    cost page faults and cache misses comparable to the matmuls themselves. Weights are read from
+    the model at every call, never copied, so a model under training is always current.
+    """
+
+    def __init__(self, model: WorldModel) -> None:
+        self.model = model
+        self._rows = -1
+        self._buffers: dict[str, Any] = {}
+
+    @staticmethod
+    def supports(model: WorldModel) -> bool:
+        """Whether ``model`` is a plain WorldModel (no overridden verbs) built by ``mlp``."""
+        cls = type(model)
+        return (
+            all(getattr(cls, v) is getattr(WorldModel, v) for v in ("step", "next", "reward"))
+            and _linear_layers(model.dynamics) is not None
+            and _linear_layers(model.reward_head) is not None
+        )
+
+    def _allocate(self, rows: int, like: torch.Tensor) -> None:
+        model = self.model
+        kw = {"device": like.device, "dtype": like.dtype}
+        za = model.latent_dim + model.action_dim
+        self._buffers = {
+            "za": torch.empty(rows, za, **kw),
+            "z": torch.empty(rows, model.latent_dim, **kw),
+            "r": torch.empty(rows, 1, **kw),
+            "returns": torch.empty(rows, **kw),
+            "dynamics": [torch.empty(rows, w.shape[0], **kw)
+                         for w, _ in _linear_layers(model.dynamics)[:-1]],
+            "reward": [torch.empty(rows, w.shape[0], **kw)
+                       for w, _ in _linear_layers(model.reward_head)[:-1]],
+        }
+        widest = max(b.shape[1] for b in (*self._buffers["dynamics"], *self._buffers["reward"]))
+        self._buffers["scratch"] = torch.empty(rows, widest, **kw)
+        self._rows = rows
+
+    @staticmethod
+    def _mlp(layers: list, x: torch.Tensor, hidden: list[torch.Tensor], out: torch.Tensor,
+             scratch: torch.Tensor) -> None:
+        for i, (weight, bias) in enumerate(layers):
+            dst = out if i == len(layers) - 1 else hidden[i]
+            if bias is None:
+                torch.mm(x, weight.t(), out=dst)
+            else:
+                torch.addmm(bias, x, weight.t(), out=dst)
+            if dst is not out:
+                elu_(dst, scratch[:, : dst.shape[1]])
+            x = dst
+
+    def __call__(
+        self, z0: torch.Tensor, actions: torch.Tensor, discounts: list[float], last_latent: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Rolls ``actions`` ``(N, P, H, A)`` out from ``z0`` ``(N, L)``.
+
+        Returns:
+            The discounted reward sums ``(N * P,)`` and, if ``last_latent``, the last latent
+            ``(N * P, L)`` (else ``None``); both are buffers that the next call overwrites.
+        """
+        n, p, h, _ = actions.shape
+        rows, latent = n * p, z0.shape[1]
+        if rows != self._rows or self._buffers["za"].dtype != z0.dtype:
+            self._allocate(rows, z0)
+        buf = self._buffers
+        za, z, r, returns = buf["za"], buf["z"], buf["r"], buf["returns"]
+        dynamics = _linear_layers(self.model.dynamics)
+        reward = _linear_layers(self.model.reward_head)
+        za.view(n, p, -1)[:, :, :latent] = z0.unsqueeze(1)
+        flat = actions.view(rows, h, -1)
+        returns.zero_()
+        for t in range(h):
+            za[:, latent:] = flat[:, t]
+            self._mlp(reward, za, buf["reward"], r, buf["scratch"])
+            returns.add_(r.view(rows), alpha=discounts[t])
+            if t < h - 1 or last_latent:
+                self._mlp(dynamics, za, buf["dynamics"], z, buf["scratch"])
+                za[:, :latent] = z  # the prediction is fed back, never re-encoded
+        return returns, (z if last_latent else None)
