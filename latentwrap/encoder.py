@@ -1,0 +1,160 @@
+"""Raw observations to latents with a checkpoint's encoder: checked, flattened, encoded.
+
+One encoder object serves the observation wrappers, the MPPI controller and the SB3 integration,
+so all of them encode the same way.
+
+Example:
+    >>> import tempfile, gymnasium as gym
+    >>> from latentwrap import WorldModel, save_checkpoint
+    >>> env = gym.make("Pendulum-v1")
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     _ = save_checkpoint(d, WorldModel((3,), 1, latent_dim=4, hidden_dims=(8,)),
+    ...                         observation_space=env.observation_space,
+    ...                         action_space=env.action_space)
+    ...     encode = LatentEncoder(d, device="cpu")
+    >>> encode(env.reset(seed=0)[0]).dtype
+    dtype('float32')
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.device import resolve_device
+
+__all__ = ["LatentEncoder"]
+
+
+class LatentEncoder:
+    """Turns raw observations into latents with a checkpoint's encoder: checks, flattens, encodes.
+
+    Shared by the wrappers and the MPPI controller, so all encode the same way.
+
+    Calling it on ONE observation with a state (MLP) encoder on the CPU runs the same float32
+    math in numpy (``x @ W.T + b`` and ``ELU``; tested to match torch within 1e-5): a torch call
+    costs tens of microseconds of dispatch for a single row, and its thread pool can stall for
+    milliseconds when the CPU is busy. Batches and :meth:`encode_tensor` always use torch
+    (forward hooks on the encoder fire only there).
+
+    Args:
+        ckpt: Checkpoint path or loaded :class:`Checkpoint`.
+        encoder: ``"online"`` or ``"momentum"`` (the EMA encoder).
+        device: ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"``...
+        check_finite: Raise on NaN/inf observations (the default) instead of encoding them.
+
+    Raises:
+        ValueError: For an unknown ``encoder``.
+        FileNotFoundError, CheckpointError: For a missing or unreadable checkpoint.
+
+    Example:
+        >>> import tempfile, gymnasium as gym
+        >>> from latentwrap import WorldModel, save_checkpoint
+        >>> env = gym.make("Pendulum-v1")
+        >>> model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     _ = save_checkpoint(d, model, observation_space=env.observation_space,
+        ...                         action_space=env.action_space)
+        ...     encode = LatentEncoder(d, device="cpu")
+        >>> obs, _ = env.reset(seed=0)
+        >>> encode(obs).shape, encode([obs, obs], batched=True).shape
+        ((8,), (2, 8))
+    """
+
+    def __init__(
+        self,
+        ckpt: str | os.PathLike | Checkpoint,
+        *,
+        encoder: str = "online",
+        device: str | torch.device = "auto",
+        check_finite: bool = True,
+    ) -> None:
+        if encoder not in ("online", "momentum"):
+            raise ValueError(f"encoder must be 'online' or 'momentum', got {encoder!r}")
+        self.checkpoint = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
+        self.device = resolve_device(device)
+        self.model = self.checkpoint.model.to(self.device).eval()
+        self.spec = self.checkpoint.observation_spec
+        self.momentum = encoder == "momentum"
+        self.check_finite = check_finite
+        self.latent_dim = self.model.latent_dim
+        self._numpy_module: nn.Module | None = None
+        self._numpy_layers: list[nn.Module] | None = None
+
+    def check_space(self, space: gym.Space) -> None:
+        """Raises if an env observation space does not fit the checkpoint."""
+        self.spec.check_space(space)
+
+    def __call__(self, obs: Any, *, batched: bool = False) -> np.ndarray:
+        """Latent (float32) of one observation, or of a batch with ``batched=True``."""
+        flat = self._flatten(obs, batched)
+        if not batched:
+            z = self._encode_numpy(flat)
+            if z is not None:
+                return z
+        return self._encode_torch(flat, batched).cpu().numpy()
+
+    def encode_tensor(self, obs: Any, *, batched: bool = False) -> torch.Tensor:
+        """Like calling the encoder, but returns a tensor on :attr:`device`."""
+        return self._encode_torch(self._flatten(obs, batched), batched)
+
+    def _flatten(self, obs: Any, batched: bool) -> np.ndarray:
+        flat = self.spec.flatten(obs, batched=batched)
+        if self.check_finite and not self.spec.pixels and not np.isfinite(flat).all():
+            raise ValueError(
+                "observation contains NaN or inf, which would give a meaningless latent; fix the "
+                "env, or pass check_finite=False to encode it anyway"
+            )
+        return flat
+
+    def _encode_torch(self, flat: np.ndarray, batched: bool) -> torch.Tensor:
+        if not (flat.flags.writeable and flat.flags.c_contiguous):
+            # torch.from_numpy warns on read-only arrays and refuses negative strides.
+            flat = np.array(flat, order="C")
+        x = torch.from_numpy(flat).to(self.device)
+        with torch.inference_mode():
+            z = self.model.encode(x if batched else x.unsqueeze(0), momentum=self.momentum)
+        return z if batched else z[0]
+
+    def _encode_numpy(self, flat: np.ndarray) -> np.ndarray | None:
+        """One observation through a CPU ``Linear``/``ELU`` encoder, in numpy; else ``None``.
+
+        The same float32 math as the torch module (``x @ W.T + b``, ``ELU``), minus torch's
+        per-call dispatch and its intra-op thread pool, whose threads wait on each other for a
+        tiny product and cost milliseconds on a busy CPU. The weights are read from the module
+        at every call (``Tensor.numpy()`` shares memory), so updates and EMA steps are seen.
+        """
+        module = self.model.momentum_encoder if self.momentum else self.model.encoder
+        if module is not self._numpy_module:
+            self._numpy_module = module
+            layers = list(module.children()) if isinstance(module, nn.Sequential) else []
+            ok = bool(layers) and all(isinstance(m, (nn.Linear, nn.ELU)) for m in layers)
+            self._numpy_layers = layers if ok else None
+        if self._numpy_layers is None or flat.dtype != np.float32:
+            return None
+        h = flat
+        with np.errstate(all="ignore"):  # inf/NaN propagate silently, as in torch
+            for layer in self._numpy_layers:
+                if isinstance(layer, nn.ELU):
+                    # max(h, 0) + alpha * expm1(min(h, 0)), in place: ELU, bit for bit.
+                    h = h.copy() if h is flat else h  # never write into the caller's array
+                    neg = np.minimum(h, 0)
+                    np.expm1(neg, out=neg)
+                    if layer.alpha != 1.0:
+                        neg *= layer.alpha
+                    np.maximum(h, 0, out=h)
+                    h += neg
+                    continue
+                weight = layer.weight
+                if weight.device.type != "cpu" or weight.dtype != torch.float32:
+                    return None
+                h = h @ weight.detach().numpy().T
+                if layer.bias is not None:
+                    h += layer.bias.detach().numpy()
+        return h
