@@ -174,7 +174,7 @@ def make_policy(kind: str, ckpt: Any, env: Any, seed: int) -> Callable[[Any], np
     if kind == "random":
         space.seed(seed)
         return lambda obs: space.sample()
-    from latentwrap.wrappers import LatentEncoder
+    from latentwrap.encoder import LatentEncoder
 
     encode = LatentEncoder(ckpt, device="cpu")
     low, high = ckpt.action_low, ckpt.action_high
@@ -213,7 +213,7 @@ def open_loop(
         ``(T,)``; ``T`` is ``steps``, or fewer if the episode ends first.
     """
     from latentwrap import load_checkpoint, make_env_from_checkpoint
-    from latentwrap.wrappers import LatentEncoder
+    from latentwrap.encoder import LatentEncoder
 
     ckpt = load_checkpoint(ckpt) if not hasattr(ckpt, "model") else ckpt
     env = make_env_from_checkpoint(ckpt)

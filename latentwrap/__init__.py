@@ -1,45 +1,60 @@
 """latentwrap: learned TCRL latent states for any Gymnasium agent.
 
+The SB3 integration (:mod:`latentwrap.sb3`, the ``sb3`` extra) is imported only when one of its
+names is first asked for, so ``import latentwrap`` and ``from latentwrap import *`` work without
+stable-baselines3; ``__all__`` lists only what needs no extra.
+
 Example:
     >>> import latentwrap
     >>> isinstance(latentwrap.__version__, str)
     True
 """
 
+from typing import Any
+
+from latentwrap._version import __version__ as __version__
+from latentwrap.actions import ActionRepeat
 from latentwrap.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
-from latentwrap.envs import ActionRepeat, ObservationSpec, make_env, make_env_from_checkpoint
+from latentwrap.envs import make_env, make_env_from_checkpoint
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.mppi import MPPIController
+from latentwrap.observation import ObservationSpec, ScalarEntriesAsVectors
 from latentwrap.wrappers import LatentObservationVectorWrapper, LatentObservationWrapper
 
-__version__ = "0.1.0"
-
-_SB3_NAMES = ("LatentFeaturesExtractor", "LatentVecEnvWrapper", "ScalarEntriesAsVectors",
-              "latent_policy_kwargs")
+_SB3_NAMES = ("LatentFeaturesExtractor", "LatentVecEnvWrapper", "latent_policy_kwargs")
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     # the SB3 integration is the `sb3` extra: import it only when one of its names is asked for
     if name in _SB3_NAMES:
-        from latentwrap import sb3
-
+        try:
+            from latentwrap import sb3
+        except ModuleNotFoundError as exc:
+            if exc.name != "stable_baselines3":
+                raise
+            raise ModuleNotFoundError(
+                f"latentwrap.{name} needs stable-baselines3; install it with "
+                "pip install 'latentwrap[sb3]'", name=exc.name,
+            ) from exc
         return getattr(sb3, name)
     raise AttributeError(f"module 'latentwrap' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_SB3_NAMES})
+
 
 __all__ = [
     "ActionRepeat",
     "Checkpoint",
     "CheckpointError",
     "LatentObservationVectorWrapper",
-    "LatentFeaturesExtractor",
     "LatentObservationWrapper",
-    "LatentVecEnvWrapper",
     "MPPIController",
     "ObservationSpec",
     "ScalarEntriesAsVectors",
     "WorldModel",
     "consistency_loss",
-    "latent_policy_kwargs",
     "load_checkpoint",
     "make_env",
     "make_env_from_checkpoint",

@@ -48,8 +48,10 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from latentwrap.envs import ObservationSpec, require_box_actions
+from latentwrap._version import __version__
+from latentwrap.actions import require_box_actions
 from latentwrap.model import WorldModel
+from latentwrap.observation import ObservationSpec
 
 __all__ = [
     "Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
@@ -102,12 +104,6 @@ class Checkpoint:
         return int(self.config["env"].get("action_repeat", 1))
 
 
-def _library_version() -> str:
-    from latentwrap import __version__
-
-    return __version__
-
-
 def _resolve_file(path: str | os.PathLike) -> Path:
     path = Path(path)
     if path.is_file() or (path.suffix == ".safetensors" and not path.is_dir()):
@@ -146,7 +142,7 @@ def checkpoint_config(
     return {
         "format": "latentwrap",
         "format_version": FORMAT_VERSION,
-        "library_version": _library_version(),
+        "library_version": __version__,
         "model": model.config(),
         "observation": spec.to_dict(),
         "action_space": {
@@ -300,7 +296,7 @@ def load_checkpoint(
     if version > FORMAT_VERSION:
         raise CheckpointError(
             f"{file} has format version {version!r}, newer than this latentwrap "
-            f"({_library_version()}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
+            f"({__version__}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
         )
     try:
         model = WorldModel(**config["model"])

@@ -25,78 +25,20 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
+from latentwrap.actions import recorded_action_bounds
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.envs import require_box_actions
-from latentwrap.model import WorldModel
-from latentwrap.wrappers import LatentEncoder
+from latentwrap.encoder import LatentEncoder
+from latentwrap.guidance import PolicyGuidance
+from latentwrap.rollout import BufferedRollout, discounted_returns
+from latentwrap.validation import check_float, check_int
 
-__all__ = ["MPPIController", "Actor", "Critic"]
-
-
-class Actor(Protocol):
-    """A deterministic policy on latents: ``(B, latent_dim) -> (B, action_dim)`` in ``[-1, 1]``."""
-
-    def __call__(self, z: torch.Tensor) -> torch.Tensor: ...
-
-
-class Critic(Protocol):
-    """Twin Q-functions on latents: ``(z (B, latent_dim), a (B, action_dim)) -> (q1, q2)``.
-
-    Each Q has ``B`` elements (shape ``(B,)`` or ``(B, 1)``).
-    """
-
-    def __call__(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
-
-
-def _check_float(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return float(value)
-
-
-def _action_bounds(ckpt: Checkpoint) -> tuple[np.ndarray, np.ndarray]:
-    """The env's action bounds from the checkpoint, checked: a finite Box of the model's size."""
-    space = ckpt.config.get("action_space")
-    if (
-        not isinstance(space, Mapping)
-        or space.get("type", "Box") != "Box"
-        or "low" not in space
-        or "high" not in space
-    ):
-        raise ValueError(
-            f"MPPIController needs a continuous Box action space, but the checkpoint records "
-            f"{space!r}; MPPI samples continuous actions, so retrain on an env with a Box action "
-            "space"
-        )
-    low = np.asarray(space["low"], dtype=np.float64)
-    high = np.asarray(space["high"], dtype=np.float64)
-    expected = (ckpt.model.action_dim,)
-    if low.shape != expected or high.shape != expected:
-        raise ValueError(
-            f"the checkpoint's action bounds have shapes {low.shape} and {high.shape}, but its "
-            f"model acts in {expected}; the checkpoint is inconsistent, re-save it"
-        )
-    if np.any(low > high):
-        raise ValueError(f"the checkpoint's action bounds have low > high: low={low} high={high}")
-    require_box_actions(gym.spaces.Box(low, high, dtype=np.float64), "MPPIController")
-    return low.astype(np.float32), high.astype(np.float32)
+__all__ = ["MPPIController"]
 
 
 def _refit(
@@ -135,121 +77,6 @@ def _refit(
     mean.copy_(torch.where(keep, momentum * mean + (1.0 - momentum) * new_mean, mean))
     std.copy_(torch.where(keep, new_std, std))
     return weights, ok
-
-
-def _linear_layers(net: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tensor | None]] | None:
-    """``(weight, bias)`` of an ``mlp``-built net (Linear, ELU(1), ..., Linear), else ``None``."""
-    if not isinstance(net, torch.nn.Sequential) or len(net) % 2 == 0:
-        return None
-    layers = []
-    for i, module in enumerate(net):
-        if i % 2 == 0:
-            if type(module) is not torch.nn.Linear:
-                return None
-            layers.append((module.weight, module.bias))
-        elif type(module) is not torch.nn.ELU or module.alpha != 1.0:
-            return None
-    return layers
-
-
-def _elu_(x: torch.Tensor, scratch: torch.Tensor) -> None:
-    """ELU (alpha 1) in place, as ``relu(x) + min(exp(x) - 1, 0)`` through ``scratch``.
-
-    ``F.elu`` evaluates ``expm1``, which torch does not vectorise on the CPU; ``exp`` is, and these
-    four passes over a buffer that stays in cache cost about half of ``F.elu(x, inplace=True)`` at
-    planning sizes. The result differs from ``F.elu`` by at most 6e-8 (the rounding of
-    ``exp(x) - 1`` near 0); NaN stays NaN, ``+inf`` stays ``+inf``, ``-inf`` gives -1.
-    """
-    torch.exp(x, out=scratch)
-    scratch.sub_(1.0).clamp_(max=0.0)
-    x.clamp_(min=0.0).add_(scratch)
-
-
-class _BufferedRollout:
-    """``WorldModel.step`` rolled out over preallocated buffers, for the planner's hot loop.
-
-    The same ops as ``model.step`` (one ``(z, a)`` concatenation feeding both heads, then
-    ``addmm`` and ELU per layer, the ELU through :func:`_elu_`), so the same numbers to float32
-    rounding, but written in place into buffers reused
-    across steps, iterations and plans: at planning sizes, fresh multi-megabyte tensors per layer
-    cost page faults and cache misses comparable to the matmuls themselves. Weights are read from
-    the model at every call, never copied, so a model under training is always current.
-    """
-
-    def __init__(self, model: WorldModel) -> None:
-        self.model = model
-        self._rows = -1
-        self._buffers: dict[str, Any] = {}
-
-    @staticmethod
-    def supports(model: WorldModel) -> bool:
-        """Whether ``model`` is a plain WorldModel (no overridden verbs) built by ``mlp``."""
-        cls = type(model)
-        return (
-            all(getattr(cls, v) is getattr(WorldModel, v) for v in ("step", "next", "reward"))
-            and _linear_layers(model.dynamics) is not None
-            and _linear_layers(model.reward_head) is not None
-        )
-
-    def _allocate(self, rows: int, like: torch.Tensor) -> None:
-        model = self.model
-        kw = {"device": like.device, "dtype": like.dtype}
-        za = model.latent_dim + model.action_dim
-        self._buffers = {
-            "za": torch.empty(rows, za, **kw),
-            "z": torch.empty(rows, model.latent_dim, **kw),
-            "r": torch.empty(rows, 1, **kw),
-            "returns": torch.empty(rows, **kw),
-            "dynamics": [torch.empty(rows, w.shape[0], **kw)
-                         for w, _ in _linear_layers(model.dynamics)[:-1]],
-            "reward": [torch.empty(rows, w.shape[0], **kw)
-                       for w, _ in _linear_layers(model.reward_head)[:-1]],
-        }
-        widest = max(b.shape[1] for b in (*self._buffers["dynamics"], *self._buffers["reward"]))
-        self._buffers["scratch"] = torch.empty(rows, widest, **kw)
-        self._rows = rows
-
-    @staticmethod
-    def _mlp(layers: list, x: torch.Tensor, hidden: list[torch.Tensor], out: torch.Tensor,
-             scratch: torch.Tensor) -> None:
-        for i, (weight, bias) in enumerate(layers):
-            dst = out if i == len(layers) - 1 else hidden[i]
-            if bias is None:
-                torch.mm(x, weight.t(), out=dst)
-            else:
-                torch.addmm(bias, x, weight.t(), out=dst)
-            if dst is not out:
-                _elu_(dst, scratch[:, : dst.shape[1]])
-            x = dst
-
-    def __call__(
-        self, z0: torch.Tensor, actions: torch.Tensor, discounts: list[float], last_latent: bool
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Rolls ``actions`` ``(N, P, H, A)`` out from ``z0`` ``(N, L)``.
-
-        Returns:
-            The discounted reward sums ``(N * P,)`` and, if ``last_latent``, the last latent
-            ``(N * P, L)`` (else ``None``); both are buffers that the next call overwrites.
-        """
-        n, p, h, _ = actions.shape
-        rows, latent = n * p, z0.shape[1]
-        if rows != self._rows or self._buffers["za"].dtype != z0.dtype:
-            self._allocate(rows, z0)
-        buf = self._buffers
-        za, z, r, returns = buf["za"], buf["z"], buf["r"], buf["returns"]
-        dynamics = _linear_layers(self.model.dynamics)
-        reward = _linear_layers(self.model.reward_head)
-        za.view(n, p, -1)[:, :, :latent] = z0.unsqueeze(1)
-        flat = actions.view(rows, h, -1)
-        returns.zero_()
-        for t in range(h):
-            za[:, latent:] = flat[:, t]
-            self._mlp(reward, za, buf["reward"], r, buf["scratch"])
-            returns.add_(r.view(rows), alpha=discounts[t])
-            if t < h - 1 or last_latent:
-                self._mlp(dynamics, za, buf["dynamics"], z, buf["scratch"])
-                za[:, :latent] = z  # the prediction is fed back, never re-encoded
-        return returns, (z if last_latent else None)
 
 
 class MPPIController:
@@ -297,8 +124,10 @@ class MPPIController:
         exploration_noise: Std of the Gaussian added when ``deterministic=False``; ``None`` uses
             the plan's final std.
         policy_guidance: Guide the plan with ``actor`` and ``critic``.
-        actor: An :class:`Actor`, ``z -> action`` in ``[-1, 1]`` (needs ``policy_guidance``).
-        critic: A :class:`Critic`, ``(z, a) -> (q1, q2)`` (needs ``policy_guidance``).
+        actor: An :class:`~latentwrap.guidance.ActorFn`, ``z -> action`` in ``[-1, 1]``
+            (needs ``policy_guidance``); ``None`` uses the checkpoint's DDPG actor.
+        critic: A :class:`~latentwrap.guidance.CriticFn`, ``(z, a) -> (q1, q2)`` (needs
+            ``policy_guidance``); ``None`` uses the checkpoint's DDPG critic.
         device: ``"auto"`` picks CUDA when present, else CPU.
         seed: Seed of the sampling generator; ``None`` draws a random one.
 
@@ -345,28 +174,28 @@ class MPPIController:
         seed: int | None = None,
     ) -> None:
         # Settings.
-        self.horizon = _check_int("horizon", horizon, 1)
-        self.population = _check_int("population", population, 1)
-        self.elites = _check_int("elites", elites, 1)
+        self.horizon = check_int("horizon", horizon, minimum=1)
+        self.population = check_int("population", population, minimum=1)
+        self.elites = check_int("elites", elites, minimum=1)
         if self.elites > self.population:
             raise ValueError(
                 f"elites must be <= population, got elites={elites} > population={population}; "
                 "lower elites or raise population"
             )
-        self.iterations = _check_int("iterations", iterations, 1)
-        self.temperature = _check_float("temperature", temperature)
+        self.iterations = check_int("iterations", iterations, minimum=1)
+        self.temperature = check_float("temperature", temperature)
         if self.temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self.momentum = _check_float("momentum", momentum)
+        self.momentum = check_float("momentum", momentum)
         if not 0.0 <= self.momentum < 1.0:
             raise ValueError(
                 f"momentum must be in [0, 1), got {momentum}; 1 would never move the mean"
             )
-        self.gamma = _check_float("gamma", gamma)
+        self.gamma = check_float("gamma", gamma)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-        self.min_std = _check_float("min_std", min_std)
-        self.max_std = _check_float("max_std", max_std)
+        self.min_std = check_float("min_std", min_std)
+        self.max_std = check_float("max_std", max_std)
         if self.min_std < 0:
             raise ValueError(f"min_std must be >= 0, got {min_std}")
         if self.min_std > self.max_std:
@@ -374,13 +203,13 @@ class MPPIController:
                 f"min_std must be <= max_std, got min_std={min_std} > max_std={max_std}"
             )
         if exploration_noise is not None:
-            exploration_noise = _check_float("exploration_noise", exploration_noise)
+            exploration_noise = check_float("exploration_noise", exploration_noise)
             if exploration_noise < 0:
                 raise ValueError(f"exploration_noise must be >= 0 or None, got {exploration_noise}")
         self.exploration_noise = exploration_noise
         self.reuse = bool(reuse)
         if seed is not None:
-            seed = _check_int("seed", seed, 0)
+            seed = check_int("seed", seed, minimum=0)
 
         # Checkpoint, encoder, action bounds.
         if not isinstance(ckpt, (str, os.PathLike, Checkpoint)):
@@ -389,7 +218,10 @@ class MPPIController:
                 f"{type(ckpt).__name__}"
             )
         self.checkpoint = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
-        self.action_low, self.action_high = _action_bounds(self.checkpoint)
+        self.action_low, self.action_high = recorded_action_bounds(
+            self.checkpoint.config.get("action_space"), self.checkpoint.model.action_dim,
+            "MPPIController",
+        )
         self.encoder = LatentEncoder(self.checkpoint, device=device)
         self.device = self.encoder.device
         self.model = self.encoder.model
@@ -398,7 +230,11 @@ class MPPIController:
 
         # Optional policy guidance.
         self.policy_guidance = bool(policy_guidance)
-        self.actor, self.critic = self._guidance(actor, critic)
+        self.guidance = PolicyGuidance.from_arguments(
+            self.checkpoint, self.policy_guidance, actor, critic
+        )
+        self.actor = self.guidance.actor if self.guidance else None
+        self.critic = self.guidance.critic if self.guidance else None
         self.num_policy_samples = (
             max(1, round(0.05 * self.population)) if self.policy_guidance else 0
         )
@@ -412,40 +248,10 @@ class MPPIController:
         self._low = torch.as_tensor(self.action_low, device=self.device)
         self._scale = torch.as_tensor((self.action_high - self.action_low) / 2, device=self.device)
         self._warned = False
-        self._rollout = _BufferedRollout(self.model)
+        self._rollout = BufferedRollout(self.model)
         self._allocate(1)
 
     # Construction helpers.
-
-    def _guidance(
-        self, actor: Callable | None, critic: Callable | None
-    ) -> tuple[Callable | None, Callable | None]:
-        if not self.policy_guidance:
-            if actor is not None or critic is not None:
-                raise ValueError(
-                    "actor/critic were given but policy_guidance=False; pass "
-                    "policy_guidance=True to guide the planner with them"
-                )
-            return None, None
-        for name, fn in (("actor", actor), ("critic", critic)):
-            if fn is not None and not callable(fn):
-                raise TypeError(f"{name} must be callable, got {type(fn).__name__}")
-        if actor is not None and critic is not None:
-            return actor, critic
-        tensors = self.checkpoint.tensors
-        held = {p for p in ("actor", "critic") if any(k.startswith(p + ".") for k in tensors)}
-        missing = [p for p in ("actor", "critic") if p not in held]
-        if missing:
-            raise ValueError(
-                "policy_guidance=True needs a DDPG actor and critic, but the checkpoint holds no "
-                + " and no ".join(f"'{p}.*' tensors" for p in missing)
-                + "; pass actor= and critic= callables, use a checkpoint trained with the DDPG "
-                "agent, or set policy_guidance=False (planning only)"
-            )
-        from latentwrap.policy import load_policy
-
-        stored_actor, stored_critic = load_policy(self.checkpoint)
-        return actor or stored_actor, critic or stored_critic
 
     def _allocate(self, n: int) -> None:
         """(Re)allocates the planner state for ``n`` envs, none of which has a plan yet."""
@@ -494,7 +300,7 @@ class MPPIController:
         observation: Any,
         state: Any = None,
         episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
+        deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
         """Stable-Baselines3-style :meth:`act`, so ``evaluate_policy(controller, env)`` works.
 
@@ -502,7 +308,8 @@ class MPPIController:
             observation: As for :meth:`act` (a vector env gives a batch).
             state: Unused (the warm start is kept inside the controller); returned as is.
             episode_start: ``(N,)`` booleans; each True clears that env's warm start.
-            deterministic: As for :meth:`act`.
+            deterministic: As for :meth:`act`; ``False`` by default, as in SB3's ``predict``
+                (``evaluate_policy`` passes ``True``).
 
         Returns:
             ``(action, state)``.
@@ -513,54 +320,8 @@ class MPPIController:
         """Same as :meth:`act`."""
         return self.act(obs, deterministic=deterministic)
 
-    # Observation handling.
-
-    def _batched(self, obs: Any) -> bool:
-        """Whether ``obs`` is a batch, judged against the checkpoint's observation shapes."""
-        spec = self.spec
-        fix = (
-            "pass one observation or a batch from an env built by "
-            "latentwrap.make_env_from_checkpoint"
-        )
-        if spec.keys is None:
-            shape = np.shape(obs)
-            if shape == spec.shape:
-                return False
-            if len(shape) == len(spec.shape) + 1 and shape[1:] == spec.shape and shape[0] > 0:
-                return True
-            raise ValueError(
-                f"observation has shape {shape}; the checkpoint expects {spec.shape} for one "
-                f"observation or (N, {', '.join(map(str, spec.shape))}) for a batch; {fix}"
-            )
-        if not isinstance(obs, Mapping):
-            raise TypeError(
-                f"the checkpoint expects a dict observation with keys {list(spec.keys)}, got "
-                f"{type(obs).__name__}"
-            )
-        missing = [k for k in spec.keys if k not in obs]
-        if missing:
-            raise ValueError(f"the observation lacks Dict key(s) {missing}; {fix}")
-        shapes = {k: np.shape(obs[k]) for k in spec.keys}
-        want = spec.key_shapes
-        if all(shapes[k] == want[k] for k in spec.keys):
-            return False
-        leads = {s[0] for s in shapes.values() if len(s) > 0}
-        if len(leads) == 1 and all(s[1:] == want[k] for k, s in shapes.items()):
-            return True
-        # Entries may come raveled or reshaped (ObservationSpec accepts equal sizes).
-        if all(math.prod(shapes[k]) == math.prod(want[k]) for k in spec.keys):
-            return False
-        if len(leads) == 1 and all(
-            len(s) > 0 and math.prod(s[1:]) == math.prod(want[k]) for k, s in shapes.items()
-        ):
-            return True
-        raise ValueError(
-            f"Dict observation entries have shapes {shapes}; the checkpoint expects "
-            f"{dict(want)} for one observation, or each with a leading batch size N; {fix}"
-        )
-
     def _act(self, obs: Any, episode_start: Any, deterministic: bool) -> np.ndarray:
-        batched = self._batched(obs)
+        batched = self.spec.is_batched(obs)
         z = self.encoder.encode_tensor(obs, batched=batched)
         if not batched:
             z = z.unsqueeze(0)
@@ -593,7 +354,9 @@ class MPPIController:
         actions = self._actions
         policy_bad = None
         if self.num_policy_samples:
-            actions[:, population:], policy_bad = self._policy_trajectories(z)
+            actions[:, population:], policy_bad = self.guidance.trajectories(
+                self.model, z, self.num_policy_samples, self.horizon, self.min_std, self.generator
+            )
 
         for _ in range(self.iterations):
             # Sample around the current mean.
@@ -647,56 +410,15 @@ class MPPIController:
         Non-finite returns become ``-inf``.
         """
         n, p, h, _ = actions.shape
-        last_latent = self.critic is not None
-        if _BufferedRollout.supports(self.model):
+        last_latent = self.guidance is not None
+        if BufferedRollout.supports(self.model):
             returns, z = self._rollout(z0, actions, self._discounts, last_latent)
         else:  # a model with its own verbs: the same computation through model.step
-            z = z0.repeat_interleave(p, dim=0)
-            flat = actions.view(n * p, h, -1)
-            returns = torch.zeros(n * p, device=z.device, dtype=z.dtype)
-            for t in range(h):
-                if t < h - 1 or last_latent:
-                    z, r = self.model.step(z, flat[:, t])
-                else:
-                    r = self.model.reward(z, flat[:, t])  # the last latent is not needed
-                returns.add_(r, alpha=self._discounts[t])
+            returns, z = discounted_returns(self.model, z0, actions, self._discounts, last_latent)
         if last_latent:
-            returns = returns + self._discounts[h] * self._terminal_value(z)
+            returns = returns + self._discounts[h] * self.guidance.terminal_value(z)
         returns = returns.view(n, p)
         return returns.masked_fill(~torch.isfinite(returns), -math.inf)
-
-    def _call_actor(self, z: torch.Tensor) -> torch.Tensor:
-        a = self.actor(z)
-        if a.shape[0] != z.shape[0] or a.numel() != z.shape[0] * self.action_dim:
-            raise ValueError(
-                f"actor returned shape {tuple(a.shape)} for {z.shape[0]} latents; expected "
-                f"({z.shape[0]}, {self.action_dim})"
-            )
-        return a.reshape(z.shape[0], self.action_dim)
-
-    def _terminal_value(self, z: torch.Tensor) -> torch.Tensor:
-        q1, q2 = self.critic(z, self._call_actor(z))
-        return torch.minimum(q1.reshape(-1), q2.reshape(-1))
-
-    def _policy_trajectories(self, z0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Action sequences ``(N, Q, H, A)`` from the actor rolled through the latent model.
-
-        Also returns an ``(N, Q)`` mask of the sequences where the actor gave a non-finite action;
-        those actions are zeroed (so that weight 0 times NaN cannot poison the refit) and the
-        caller scores the sequences ``-inf``.
-        """
-        n, q, h = z0.shape[0], self.num_policy_samples, self.horizon
-        z = z0.repeat_interleave(q, dim=0)
-        out = torch.empty(n * q, h, self.action_dim, device=self.device)
-        for t in range(h):
-            a = self._call_actor(z)
-            noise = torch.randn(a.shape, generator=self.generator, device=self.device)
-            out[:, t] = (a + self.min_std * noise).clamp_(-1.0, 1.0)
-            if t < h - 1:
-                z = self.model.next(z, out[:, t])
-        out = out.view(n, q, h, self.action_dim)
-        bad = ~torch.isfinite(out).flatten(2).all(dim=2)
-        return out.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0), bad
 
     def _warn_nonfinite(self) -> None:
         if not self._warned:

@@ -1,4 +1,4 @@
-"""Pixel observations: rendered RGB frames, channels first, stacked, and the GL setup they need.
+"""Pixel observations: rendered RGB frames, channels first, stacked.
 
 :func:`make_pixel_env` builds an env whose observations are uint8 stacks
 ``(3 * frame_stack, size, size)`` of its rendered frames, the newest frame LAST in the channel
@@ -6,17 +6,7 @@ order, padded at reset by repeating the reset frame. This is exactly how
 :class:`pretrain.buffer.ReplayBuffer` with ``frame_stack=k`` rebuilds stacks from single frames
 (frames ``t-k+1 .. t`` concatenated on axis 0, padded with the episode's first frame), so a
 trainer pushes only the newest frame ``obs[-3:]`` of each observation into the buffer.
-
-Rendering backend. dm_control (and MuJoCo's Python bindings) fix their OpenGL backend from the
-``MUJOCO_GL`` environment variable when they are first imported; ``import shimmy`` already imports
-dm_control's renderer and, with EGL, initialises the EGL display (which loads Mesa and its LLVM).
-:func:`select_gl_backend` therefore runs before that import: it keeps a ``MUJOCO_GL`` the user
-set, else tries ``"egl"`` then ``"osmesa"``, each in a short subprocess that creates one tiny GL
-context through dm_control's own code (about a second, once per process). A failed attempt
-cannot be undone in-process (PyOpenGL's platform is fixed at its first import), hence the
-subprocess. The winner is written to ``os.environ["MUJOCO_GL"]``, so child processes (vector-env
-workers) inherit it without probing again. If neither works, ``MUJOCO_GL`` becomes ``"disable"``:
-state envs still work, pixel envs raise with the packages to install.
+The GL set-up rendering needs lives in :mod:`latentwrap.rendering`.
 
 Example:
     >>> import gymnasium as gym
@@ -32,184 +22,24 @@ Example:
 from __future__ import annotations
 
 import collections
-import importlib
-import importlib.util
-import os
-import subprocess
-import sys
-import warnings
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from latentwrap.envs import ActionRepeat, _register_dm_control
+from latentwrap.actions import ActionRepeat
+from latentwrap.rendering import gl_backend, prepare_rendering, register_dm_control
+from latentwrap.validation import check_int
 
 __all__ = [
     "FrameStack",
     "PixelObservation",
-    "gl_backend",
     "make_pixel_env",
-    "preload_torch_compiler",
     "resize_frame",
-    "select_gl_backend",
 ]
 
-GL_BACKENDS = ("egl", "osmesa")
-"""Backends :func:`select_gl_backend` tries, in order (headless only: no GLFW window)."""
-
 _NO_RENDERER = ("off", "disable", "disabled", "false", "0")  # dm_control's and MuJoCo's names
-_PROBE_TIMEOUT_S = 60.0
-# Creates one GL context the way dm_control does, then prints the backend it loaded.
-_PROBE = (
-    "from dm_control import _render\n"
-    "ctx = _render.Renderer(8, 8)\n"
-    "with ctx.make_current():\n"
-    "    pass\n"
-    "ctx.free()\n"
-    "print(_render.BACKEND)\n"
-)
-_preloaded = False
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int >= {minimum}, got {type(value).__name__} "
-                        f"{value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-# --------------------------------------------------------------------------------------------
-# GL backend and the torch/triton import order
-
-
-def _gl_loaded() -> bool:
-    """Whether a GL library may already be in this process (PyOpenGL or dm_control's renderer)."""
-    return "OpenGL" in sys.modules or "dm_control._render" in sys.modules
-
-
-def preload_torch_compiler() -> None:
-    """Imports ``torch._dynamo`` (with ``torch._inductor``) and ``triton``, if installed, now.
-
-    Why: with a CUDA build of torch, rendering once (Mesa's GL and its LLVM get loaded) and then
-    taking the first Adam step (which imports ``triton``, bundling its own LLVM) segfaulted the
-    process, under both EGL and OSMesa; importing torch and triton BEFORE the first render did
-    not crash. On torch 2.13 the first ``torch.optim.Adam`` imports ``torch._dynamo`` (828
-    modules, ``torch._inductor`` included) and its first step only
-    ``torch.profiler._cupti_monitor``; all three are imported here, plus ``triton`` where it is
-    installed (CUDA builds), so no compiler stack is loaded after GL. Costs about two seconds
-    once per process, which the first optimizer pays anyway.
-
-    Called by :func:`make_pixel_env` and before ``import shimmy`` for ``dm_control/`` ids. If GL
-    is already loaded (dm_control or PyOpenGL imported first) and triton is installed, triton is
-    NOT imported (that is the crashing order) and a warning says how to fix the order.
-
-    Example:
-        >>> preload_torch_compiler()
-        >>> import sys
-        >>> "torch._dynamo" in sys.modules
-        True
-    """
-    global _preloaded
-    if _preloaded:
-        return
-    _preloaded = True
-    import torch  # noqa: F401
-    import torch._dynamo  # noqa: F401  (what the first torch.optim.Adam imports)
-
-    try:
-        importlib.import_module("torch.profiler._cupti_monitor")  # what its first step imports
-    except Exception:  # optional in torch; nothing to guard if absent
-        pass
-    if importlib.util.find_spec("triton") is None:
-        return
-    if _gl_loaded():
-        warnings.warn(
-            "OpenGL was loaded before latentwrap could import triton; with a CUDA build of torch "
-            "the first optimizer step may then segfault. Create pixel/dm_control envs through "
-            "latentwrap before importing dm_control, shimmy or PyOpenGL yourself, or call "
-            "latentwrap.pixels.preload_torch_compiler() first.",
-            RuntimeWarning, stacklevel=2,
-        )
-        return
-    try:
-        import triton  # noqa: F401
-    except Exception:  # a broken triton install is torch's to report, at compile time
-        pass
-
-
-def _probe(backend: str) -> bool:
-    env = {**os.environ, "MUJOCO_GL": backend}
-    try:
-        done = subprocess.run(
-            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
-            timeout=_PROBE_TIMEOUT_S, check=False,
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    lines = done.stdout.split()
-    return done.returncode == 0 and bool(lines) and lines[-1] == backend
-
-
-def select_gl_backend(candidates: tuple[str, ...] = GL_BACKENDS) -> str:
-    """Chooses dm_control's/MuJoCo's GL backend by setting ``MUJOCO_GL``, and returns it.
-
-    Must run before dm_control is first imported (``import shimmy`` imports it). In order:
-
-    1. dm_control's renderer already imported: its backend is fixed; returned as is.
-    2. ``MUJOCO_GL`` already set (by the user, or inherited from a parent that probed): kept.
-    3. Else each of ``candidates`` is tried in a subprocess that creates a GL context; the first
-       that works is set. If none does, ``"disable"`` is set (rendering raises, state envs work)
-       and a ``RuntimeWarning`` names the packages to install.
-
-    Args:
-        candidates: Backends to try, in order.
-
-    Returns:
-        The backend name (``"egl"``, ``"osmesa"``, ``"disable"``, or what the user set).
-    """
-    rendering = sys.modules.get("dm_control._render")
-    if rendering is not None:
-        return str(rendering.BACKEND)
-    if "MUJOCO_GL" in os.environ:
-        return os.environ["MUJOCO_GL"]
-    for backend in candidates:
-        if _probe(backend):
-            os.environ["MUJOCO_GL"] = backend
-            return backend
-    os.environ["MUJOCO_GL"] = "disable"
-    warnings.warn(
-        f"no headless OpenGL backend works here (tried {list(candidates)}); rendering is "
-        "disabled. Install EGL (apt-get install libegl1 libgl1-mesa-dri) or OSMesa "
-        "(apt-get install libosmesa6), or set MUJOCO_GL yourself.",
-        RuntimeWarning, stacklevel=2,
-    )
-    return "disable"
-
-
-def gl_backend() -> str | None:
-    """The GL backend dm_control uses (or will use): its own record once imported, else
-    ``MUJOCO_GL`` (``None`` when nothing chose one yet).
-
-    Example:
-        >>> isinstance(gl_backend(), (str, type(None)))
-        True
-    """
-    rendering = sys.modules.get("dm_control._render")
-    if rendering is not None:
-        return str(rendering.BACKEND) if rendering.BACKEND is not None else None
-    return os.environ.get("MUJOCO_GL")
-
-
-def prepare_rendering() -> str:
-    """Preloads torch's compiler stack, then selects the GL backend; returns the backend.
-
-    The order matters: see :func:`preload_torch_compiler`.
-    """
-    preload_torch_compiler()
-    return select_gl_backend()
+_POSITIVE = "an int >= 1"
 
 
 # --------------------------------------------------------------------------------------------
@@ -303,9 +133,10 @@ class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
                     f"cannot tell the render size of {env.unwrapped}; pass size=(height, width)"
                 )
         elif isinstance(size, (tuple, list)) and len(size) == 2:
-            shape = (_check_int("size[0]", size[0], 1), _check_int("size[1]", size[1], 1))
+            shape = (check_int("size[0]", size[0], minimum=1, expected=_POSITIVE),
+                     check_int("size[1]", size[1], minimum=1, expected=_POSITIVE))
         else:
-            side = _check_int("size", size, 1)
+            side = check_int("size", size, minimum=1, expected=_POSITIVE)
             shape = (side, side)
         gym.utils.RecordConstructorArgs.__init__(self, size=list(shape))
         gym.ObservationWrapper.__init__(self, env)
@@ -350,7 +181,7 @@ class FrameStack(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, k: int) -> None:
-        k = _check_int("k", k, 1)
+        k = check_int("k", k, minimum=1, expected=_POSITIVE)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):
             raise TypeError(f"FrameStack needs a Box observation space, got {space}")
@@ -400,7 +231,7 @@ def make_pixel_env(
     ``size`` (pass its own camera arguments in ``kwargs``).
 
     Before the first env exists this imports torch's compiler stack and picks the GL backend
-    (:func:`preload_torch_compiler`, :func:`select_gl_backend`).
+    (:func:`latentwrap.rendering.prepare_rendering`).
 
     The wrappers, inside out: ``ActionRepeat`` (when ``action_repeat > 1``), then
     :class:`PixelObservation`, then :class:`FrameStack`: only the last frame of each repeated
@@ -426,9 +257,9 @@ def make_pixel_env(
         >>> obs.shape, obs.dtype  # doctest: +SKIP
         ((9, 32, 32), dtype('uint8'))
     """
-    size = _check_int("size", size, 1)
-    frame_stack = _check_int("frame_stack", frame_stack, 1)
-    action_repeat = _check_int("action_repeat", action_repeat, 1)
+    size = check_int("size", size, minimum=1, expected=_POSITIVE)
+    frame_stack = check_int("frame_stack", frame_stack, minimum=1, expected=_POSITIVE)
+    action_repeat = check_int("action_repeat", action_repeat, minimum=1, expected=_POSITIVE)
     if isinstance(camera_id, bool) or not isinstance(camera_id, (int, np.integer, str)):
         raise TypeError(f"camera_id must be an int or a camera name, got {camera_id!r}")
     render_mode = kwargs.pop("render_mode", "rgb_array")
@@ -440,7 +271,7 @@ def make_pixel_env(
 
     prepare_rendering()
     if env_id.startswith("dm_control/"):
-        _register_dm_control(env_id)
+        register_dm_control(env_id)
         backend = gl_backend()
         if backend is None or backend.lower() in _NO_RENDERER:
             raise RuntimeError(

@@ -14,9 +14,12 @@ Example:
 
 from __future__ import annotations
 
+import os
+
 import torch
 from torch import nn
 
+from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.model import mlp, orthogonal_init_
 
 __all__ = ["Actor", "Critic", "load_policy"]
@@ -56,7 +59,7 @@ class Critic(nn.Module):
         return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
 
 
-def load_policy(ckpt) -> tuple[Actor, Critic]:
+def load_policy(ckpt: str | os.PathLike | Checkpoint) -> tuple[Actor, Critic]:
     """The actor and critic stored in a checkpoint, in eval mode, on the checkpoint's device.
 
     Args:
@@ -65,8 +68,6 @@ def load_policy(ckpt) -> tuple[Actor, Critic]:
     Raises:
         ValueError: If the checkpoint holds no ``actor.*`` or ``critic.*`` tensors.
     """
-    from latentwrap.checkpoint import Checkpoint, load_checkpoint
-
     ckpt = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
     parts = {}
     for name in ("actor", "critic"):

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 import os
-from collections import OrderedDict
 from collections.abc import Mapping
 from typing import Any
 
@@ -41,8 +40,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from torch import nn
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.envs import ObservationSpec
-from latentwrap.wrappers import LatentEncoder
+from latentwrap.encoder import LatentEncoder
+from latentwrap.observation import ObservationSpec, ScalarEntriesAsVectors
 
 __all__ = [
     "LatentFeaturesExtractor",
@@ -102,7 +101,7 @@ class LatentFeaturesExtractor(BaseFeaturesExtractor):
     (walker's ``height``) also needs :class:`ScalarEntriesAsVectors` for SB3's replay buffer. SB3
     hands a ``Dict`` observation over as a dict of ``(B, ...)`` tensors; they are flattened with
     torch in the key order recorded in the checkpoint (scalar entries become one feature), exactly
-    as :class:`latentwrap.wrappers.LatentEncoder` flattens them.
+    as :class:`latentwrap.encoder.LatentEncoder` flattens them.
 
     Frozen (``fine_tune=False``, the default): the encoder's weights are buffers, not parameters
     (``requires_grad`` is False and ``parameters()`` holds none of them), and the encoder runs
@@ -258,59 +257,6 @@ def latent_policy_kwargs(
     if checkpoint.observation_spec.pixels:
         kwargs["normalize_images"] = False
     return kwargs
-
-
-class ScalarEntriesAsVectors(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Reshapes every scalar (shape ``()``) entry of a Dict observation to shape ``(1,)``.
-
-    SB3's ``DictReplayBuffer`` indexes each entry as ``obs[batch, env, :]``, which fails with an
-    ``IndexError`` on a shape-``()`` entry (DMC walker's ``height``, checked with SB3 2.9). Wrap
-    such an env before giving it to an SB3 agent with ``"MultiInputPolicy"``; checkpoints accept
-    the reshaped entries (an entry's size is what they check), and the latents are unchanged.
-
-    Args:
-        env: An env with a ``Dict`` observation space of ``Box`` entries.
-
-    Raises:
-        TypeError: If the observation space is not a ``Dict``.
-
-    Example:
-        >>> from collections import OrderedDict
-        >>> from gymnasium.spaces import Box, Dict
-        >>> from latentwrap.sb3 import ScalarEntriesAsVectors
-        >>> space = Dict(OrderedDict(height=Box(-1, 1, ()), speed=Box(-1, 1, (2,))))
-        >>> ScalarEntriesAsVectors.reshape_space(space)["height"].shape
-        (1,)
-    """
-
-    def __init__(self, env: gym.Env) -> None:
-        if not isinstance(env.observation_space, gym.spaces.Dict):
-            raise TypeError(
-                f"ScalarEntriesAsVectors needs a Dict observation space, got "
-                f"{env.observation_space}; Box observations need no reshaping"
-            )
-        gym.utils.RecordConstructorArgs.__init__(self)
-        gym.ObservationWrapper.__init__(self, env)
-        self.observation_space = self.reshape_space(env.observation_space)
-        self._scalars = tuple(k for k, sub in env.observation_space.spaces.items()
-                              if sub.shape == ())
-
-    @staticmethod
-    def reshape_space(space: gym.spaces.Dict) -> gym.spaces.Dict:
-        """``space`` with each shape-``()`` Box entry made ``(1,)``, keys in the same order."""
-        entries: OrderedDict[str, gym.Space] = OrderedDict()  # a plain dict would get sorted
-        for key, sub in space.spaces.items():
-            if isinstance(sub, gym.spaces.Box) and sub.shape == ():
-                sub = gym.spaces.Box(sub.low.reshape(1), sub.high.reshape(1), (1,), sub.dtype)
-            entries[key] = sub
-        return gym.spaces.Dict(entries)
-
-    def observation(self, observation: Mapping[str, Any]) -> dict[str, Any]:
-        """The observation with its scalar entries as one-element arrays."""
-        out = dict(observation)
-        for key in self._scalars:
-            out[key] = np.asarray(out[key]).reshape(1)
-        return out
 
 
 class LatentVecEnvWrapper(VecEnvWrapper):

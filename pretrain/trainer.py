@@ -37,7 +37,9 @@ import torch
 
 from latentwrap.checkpoint import FILENAME as CHECKPOINT_FILE
 from latentwrap.checkpoint import Checkpoint, checkpoint_config, save_checkpoint
-from latentwrap.envs import ObservationSpec, make_env, resolve_device
+from latentwrap.device import resolve_device
+from latentwrap.envs import make_env
+from latentwrap.observation import ObservationSpec
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
 from pretrain.augment import random_shift
 from pretrain.buffer import ReplayBuffer

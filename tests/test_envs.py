@@ -13,7 +13,9 @@ from conftest import FakeEnv, dict_obs, dict_space, save_for_env
 from gymnasium import spaces
 
 from latentwrap import ActionRepeat, ObservationSpec, load_checkpoint, make_env
-from latentwrap.envs import make_env_from_checkpoint, require_box_actions, resolve_device
+from latentwrap.actions import require_box_actions
+from latentwrap.device import resolve_device
+from latentwrap.envs import make_env_from_checkpoint
 
 CARTPOLE = "dm_control/cartpole-swingup-v0"
 WALKER_LIKE = (("orientations", (14,)), ("height", ()), ("velocity", (9,)))

@@ -16,7 +16,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.model import WorldModel
-from latentwrap.mppi import MPPIController, _BufferedRollout, _elu_, _refit
+from latentwrap.mppi import MPPIController, _refit
+from latentwrap.rollout import BufferedRollout as _BufferedRollout
+from latentwrap.rollout import elu_ as _elu_
 
 SMALL = {"horizon": 3, "population": 32, "elites": 4, "iterations": 2}
 GOAL = 1.0

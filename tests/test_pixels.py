@@ -19,16 +19,11 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
 from latentwrap import LatentObservationWrapper, WorldModel, make_env_from_checkpoint
-from latentwrap import pixels as pixels_module
+from latentwrap import rendering as pixels_module
 from latentwrap.checkpoint import save_checkpoint
 from latentwrap.envs import make_env
-from latentwrap.pixels import (
-    FrameStack,
-    PixelObservation,
-    make_pixel_env,
-    resize_frame,
-    select_gl_backend,
-)
+from latentwrap.pixels import FrameStack, PixelObservation, make_pixel_env, resize_frame
+from latentwrap.rendering import select_gl_backend
 from pretrain.buffer import ReplayBuffer
 
 torch.set_num_threads(1)
@@ -338,7 +333,7 @@ def test_real_fallback_to_osmesa_when_egl_is_broken() -> None:
     # (dm_control's EGL renderer, imported by this process, set PYOPENGL_PLATFORM=egl.)
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env["__EGL_VENDOR_LIBRARY_FILENAMES"] = "/nonexistent/egl_vendor.json"
-    code = ("from latentwrap.pixels import select_gl_backend, _probe\n"
+    code = ("from latentwrap.rendering import select_gl_backend, _probe\n"
             "print(_probe('egl'), select_gl_backend())\n")
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120, check=False)

@@ -14,13 +14,13 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from latentwrap import LatentObservationWrapper, load_checkpoint
+from latentwrap.encoder import LatentEncoder
 from latentwrap.sb3 import (
     LatentFeaturesExtractor,
     LatentVecEnvWrapper,
     ScalarEntriesAsVectors,
     latent_policy_kwargs,
 )
-from latentwrap.wrappers import LatentEncoder
 
 torch.set_num_threads(1)
 

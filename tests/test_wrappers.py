@@ -23,7 +23,7 @@ from latentwrap import (
     load_checkpoint,
     make_env,
 )
-from latentwrap.wrappers import LatentEncoder
+from latentwrap.encoder import LatentEncoder
 
 CARTPOLE = "dm_control/cartpole-swingup-v0"
 
