@@ -20,6 +20,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.core import ActType, ObsType
 
 from latentwrap.validation import check_int
 
@@ -89,7 +90,9 @@ def recorded_action_bounds(
     return low.astype(np.float32), high.astype(np.float32)
 
 
-class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class ActionRepeat(
+    gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.utils.RecordConstructorArgs
+):
     """Repeats each action ``repeat`` times, summing rewards; stops early when the episode ends.
 
     Args:
@@ -106,14 +109,14 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
         >>> _, reward, *_ = env.step(env.action_space.sample())
     """
 
-    def __init__(self, env: gym.Env, repeat: int) -> None:
+    def __init__(self, env: gym.Env[ObsType, ActType], repeat: int) -> None:
         require_box_actions(env.action_space, "ActionRepeat")
         repeat = check_int("repeat", repeat, minimum=1, expected="an integer >= 1")
         gym.utils.RecordConstructorArgs.__init__(self, repeat=repeat)
         gym.Wrapper.__init__(self, env)
         self.repeat = repeat
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+    def step(self, action: ActType) -> tuple[ObsType, float, bool, bool, dict[str, Any]]:
         """Steps ``repeat`` times (fewer if the episode ends); ``info["env_steps"]`` says how
         many were taken."""
         total, taken = 0.0, 0

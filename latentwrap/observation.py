@@ -22,6 +22,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.core import ActType
 
 __all__ = ["ObservationSpec", "ScalarEntriesAsVectors"]
 
@@ -241,7 +242,10 @@ class ObservationSpec:
         return flat
 
 
-class ScalarEntriesAsVectors(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+class ScalarEntriesAsVectors(
+    gym.ObservationWrapper[dict[str, Any], ActType, dict[str, Any]],
+    gym.utils.RecordConstructorArgs,
+):
     """Reshapes every scalar (shape ``()``) entry of a Dict observation to shape ``(1,)``.
 
     SB3's ``DictReplayBuffer`` indexes each entry as ``obs[batch, env, :]``, which fails with an
@@ -264,7 +268,7 @@ class ScalarEntriesAsVectors(gym.ObservationWrapper, gym.utils.RecordConstructor
         (1,)
     """
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env[dict[str, Any], ActType]) -> None:
         if not isinstance(env.observation_space, gym.spaces.Dict):
             raise TypeError(
                 f"ScalarEntriesAsVectors needs a Dict observation space, got "

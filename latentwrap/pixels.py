@@ -22,10 +22,11 @@ Example:
 from __future__ import annotations
 
 import collections
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.core import ActType, ObsType
 
 from latentwrap.actions import ActionRepeat
 from latentwrap.rendering import gl_backend, prepare_rendering, register_dm_control
@@ -93,7 +94,9 @@ def _render_size(env: gym.Env) -> tuple[int, int] | None:
     return None
 
 
-class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+class PixelObservation(
+    gym.ObservationWrapper[np.ndarray, ActType, ObsType], gym.utils.RecordConstructorArgs
+):
     """Replaces the observation by the rendered RGB frame, channels first: ``Box(0, 255,
     (3, H, W), uint8)``.
 
@@ -119,7 +122,9 @@ class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         ((3, 16, 16), dtype('uint8'))
     """
 
-    def __init__(self, env: gym.Env, size: int | tuple[int, int] | None = None) -> None:
+    def __init__(
+        self, env: gym.Env[ObsType, ActType], size: int | tuple[int, int] | None = None
+    ) -> None:
         if env.render_mode != "rgb_array":
             raise ValueError(
                 f"PixelObservation needs an env made with render_mode='rgb_array', got "
@@ -143,7 +148,7 @@ class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         self.height, self.width = shape
         self.observation_space = gym.spaces.Box(0, 255, (3, *shape), np.uint8)
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: ObsType) -> np.ndarray:
         """The current rendered frame ``(3, H, W)`` (``observation`` itself is ignored)."""
         frame = np.asarray(self.env.render())
         if frame.ndim != 3 or frame.shape[2] not in (3, 4):
@@ -154,7 +159,9 @@ class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         return np.ascontiguousarray(frame.transpose(2, 0, 1))
 
 
-class FrameStack(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class FrameStack(
+    gym.Wrapper[np.ndarray, ActType, np.ndarray, ActType], gym.utils.RecordConstructorArgs
+):
     """Concatenates the last ``k`` observations on axis 0, the newest LAST; reset pads by
     repeating the reset observation.
 
@@ -180,7 +187,7 @@ class FrameStack(gym.Wrapper, gym.utils.RecordConstructorArgs):
         True
     """
 
-    def __init__(self, env: gym.Env, k: int) -> None:
+    def __init__(self, env: gym.Env[np.ndarray, ActType], k: int) -> None:
         k = check_int("k", k, minimum=1, expected=_POSITIVE)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):
@@ -199,12 +206,12 @@ class FrameStack(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return np.concatenate(self._frames, axis=0)
 
     def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self._frames.extend([np.asarray(obs)] * self.k)
         return self._stacked(), info
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: ActType) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._frames.append(np.asarray(obs))
         return self._stacked(), reward, terminated, truncated, info

@@ -17,13 +17,14 @@ Example:
 from __future__ import annotations
 
 import os
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.core import ActType, ObsType
 from gymnasium.vector import VectorEnv, VectorObservationWrapper
 from gymnasium.vector.utils import batch_space
+from gymnasium.vector.vector_env import ArrayType
 
 from latentwrap.checkpoint import Checkpoint
 from latentwrap.encoder import LatentEncoder
@@ -39,7 +40,9 @@ def _ckpt_arg(ckpt: str | os.PathLike | Checkpoint) -> str | Checkpoint:
     return os.fspath(ckpt)
 
 
-class LatentObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+class LatentObservationWrapper(
+    gym.ObservationWrapper[np.ndarray, ActType, ObsType], gym.utils.RecordConstructorArgs
+):
     """Replaces each observation by its TCRL latent, ``Box(-inf, inf, (latent_dim,), float32)``.
 
     Dict observations are flattened in the key order recorded in the checkpoint, whatever order
@@ -62,7 +65,7 @@ class LatentObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruct
 
     def __init__(
         self,
-        env: gym.Env,
+        env: gym.Env[ObsType, ActType],
         ckpt: str | os.PathLike | Checkpoint,
         *,
         encoder: str = "online",
@@ -91,12 +94,14 @@ class LatentObservationWrapper(gym.ObservationWrapper, gym.utils.RecordConstruct
         """The loaded checkpoint."""
         return self.encoder.checkpoint
 
-    def observation(self, observation: Any) -> np.ndarray:
+    def observation(self, observation: ObsType) -> np.ndarray:
         """The latent of one raw observation."""
         return self.encoder(observation)
 
 
-class LatentObservationVectorWrapper(VectorObservationWrapper):
+class LatentObservationVectorWrapper(
+    VectorObservationWrapper[np.ndarray, ActType, ObsType, ArrayType]
+):
     """The vector-env twin of :class:`LatentObservationWrapper`: one forward pass per batch.
 
     Args:
@@ -140,6 +145,6 @@ class LatentObservationVectorWrapper(VectorObservationWrapper):
         )
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
-    def observations(self, observations: Any) -> np.ndarray:
+    def observations(self, observations: ObsType) -> np.ndarray:
         """Latents ``(num_envs, latent_dim)`` of a batch of raw observations."""
         return self.encoder(observations, batched=True)
