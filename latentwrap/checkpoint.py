@@ -11,6 +11,8 @@ under ``actor.``) is kept in :attr:`Checkpoint.tensors`.
 Config fields (``Checkpoint.config``):
 
 - ``format`` (``"latentwrap"``), ``format_version`` (int), ``library_version``;
+- ``storage_dtype``: ``"float32"``, or ``"bfloat16"`` when floating tensors were stored in bf16
+  (half the size; loading gives them back as float32); absent means ``"float32"``;
 - ``model``: :meth:`WorldModel.config` (obs shape, action dim, latent dim, layer sizes, heads);
 - ``observation``: :meth:`ObservationSpec.to_dict` (shape, dtype, Dict key order);
 - ``action_space``: ``shape``, ``low``, ``high`` of the env's own action bounds;
@@ -60,6 +62,8 @@ __all__ = [
 
 FORMAT_VERSION = 1
 FILENAME = "latentwrap.safetensors"
+STORAGE_DTYPES = ("float32", "bfloat16")
+"""How :func:`save_checkpoint` can store floating tensors."""
 _REQUIRED = ("format_version", "model", "observation", "action_space", "env", "pixels", "training")
 
 
@@ -181,6 +185,7 @@ def save_checkpoint(
     training: Mapping[str, Any] | None = None,
     tensors: Mapping[str, torch.Tensor] | None = None,
     extra: Mapping[str, Any] | None = None,
+    storage_dtype: str = "float32",
 ) -> Path:
     """Writes a checkpoint atomically (temp file, then rename) and returns its file path.
 
@@ -199,22 +204,37 @@ def save_checkpoint(
         training: More JSON-serialisable training facts (seed, mode, config).
         tensors: Extra tensors to store beside the model (names must not start with ``model.``).
         extra: Free-form JSON.
+        storage_dtype: ``"float32"`` stores tensors as given (the model's are float32);
+            ``"bfloat16"`` stores every floating tensor in bf16
+            (about half the file; :func:`load_checkpoint` returns them as float32, with exactly
+            the bf16 values).
 
     Raises:
-        TypeError: For a non-Box action space.
+        TypeError: For a non-Box action space or a non-string ``storage_dtype``.
+        ValueError: For another ``storage_dtype``.
     """
     require_box_actions(action_space, "save_checkpoint")
+    if not isinstance(storage_dtype, str):
+        raise TypeError(f"storage_dtype must be a str, got {type(storage_dtype).__name__}")
+    if storage_dtype not in STORAGE_DTYPES:
+        raise ValueError(
+            f"storage_dtype must be one of {list(STORAGE_DTYPES)}, got {storage_dtype!r}"
+        )
     config = checkpoint_config(
         model, observation_space=observation_space, action_space=action_space, env_id=env_id,
         action_repeat=action_repeat, env_kwargs=env_kwargs, pixels=pixels, env_steps=env_steps,
         eval_return=eval_return, training=training, extra=extra,
     )
+    config["storage_dtype"] = storage_dtype
     all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     for name, value in (tensors or {}).items():
         if name.startswith("model."):
             raise ValueError(f"extra tensor names must not start with 'model.', got {name!r}")
         all_tensors[name] = value
     all_tensors = {k: v.detach().to("cpu").contiguous() for k, v in all_tensors.items()}
+    if storage_dtype == "bfloat16":
+        all_tensors = {k: v.to(torch.bfloat16) if v.is_floating_point() else v
+                       for k, v in all_tensors.items()}
 
     file = _resolve_file(path)
     file.parent.mkdir(parents=True, exist_ok=True)
@@ -298,6 +318,15 @@ def load_checkpoint(
             f"{file} has format version {version!r}, newer than this latentwrap "
             f"({__version__}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
         )
+    storage = config.get("storage_dtype", "float32")
+    if storage not in STORAGE_DTYPES:
+        raise CheckpointError(
+            f"{file} stores its tensors as {storage!r}; this latentwrap reads "
+            f"{list(STORAGE_DTYPES)}"
+        )
+    if storage == "bfloat16":
+        # bf16 -> float32 is exact: each value is the stored one
+        tensors = {k: v.float() if v.dtype == torch.bfloat16 else v for k, v in tensors.items()}
     try:
         model = WorldModel(**config["model"])
         state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}

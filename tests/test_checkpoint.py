@@ -318,3 +318,70 @@ def test_raw_pickle_is_refused_and_nothing_runs(tmp_path: Path, no_unpickling,
 
 def test_loading_a_good_checkpoint_never_unpickles(saved, no_unpickling) -> None:
     assert load_checkpoint(saved[0]).model.latent_dim == 5
+
+
+# bf16 storage.
+
+
+def _bf16_round_trip(tmp_path: Path, hidden: tuple[int, ...] = (16, 12)):
+    env = FakeEnv(spaces.Box(-1, 1, (8,), np.float32), spaces.Box(-1, 1, (2,), np.float32))
+    torch.manual_seed(0)
+    model = WorldModel((8,), 2, latent_dim=5, hidden_dims=hidden)
+    extra = {"actor.weight": torch.randn(3, 4), "critic.steps": torch.tensor([7])}
+    full, _ = save_for_env(tmp_path / "f32", env, model=model, tensors=extra)
+    half, _ = save_for_env(tmp_path / "bf16", env, model=model, tensors=extra,
+                           storage_dtype="bfloat16")
+    return model, extra, full, half
+
+
+def test_bf16_storage_loads_float32_with_exactly_the_bf16_values(tmp_path: Path) -> None:
+    model, extra, full, half = _bf16_round_trip(tmp_path)
+    loaded = load_checkpoint(half)
+    assert loaded.config["storage_dtype"] == "bfloat16"
+    assert load_checkpoint(full).config["storage_dtype"] == "float32"
+    state = loaded.model.state_dict()
+    for name, value in model.state_dict().items():
+        got = state[name]
+        assert got.dtype == value.dtype
+        expected = value.to(torch.bfloat16).float() if value.is_floating_point() else value
+        # bit for bit, not merely close
+        assert torch.equal(got.view(torch.int32) if got.dtype == torch.float32 else got,
+                           expected.view(torch.int32) if expected.dtype == torch.float32
+                           else expected), name
+    assert loaded.tensors["actor.weight"].dtype == torch.float32
+    assert torch.equal(loaded.tensors["actor.weight"].view(torch.int32),
+                       extra["actor.weight"].to(torch.bfloat16).float().view(torch.int32))
+    assert not torch.equal(loaded.tensors["actor.weight"], extra["actor.weight"])  # it did round
+    assert loaded.tensors["critic.steps"].dtype == torch.int64
+    assert torch.equal(loaded.tensors["critic.steps"], extra["critic.steps"])
+
+
+def test_bf16_storage_halves_the_file(tmp_path: Path) -> None:
+    _, _, full, half = _bf16_round_trip(tmp_path, hidden=(256, 256))
+    ratio = half.stat().st_size / full.stat().st_size
+    assert 0.45 < ratio < 0.6, ratio
+
+
+def test_bf16_storage_never_unpickles(tmp_path: Path, no_unpickling) -> None:
+    _, _, _, half = _bf16_round_trip(tmp_path)
+    assert load_checkpoint(half).model.latent_dim == 5
+
+
+def test_storage_dtype_is_checked(tmp_path: Path) -> None:
+    env = FakeEnv(spaces.Box(-1, 1, (8,), np.float32), spaces.Box(-1, 1, (2,), np.float32))
+    with pytest.raises(ValueError, match=r"storage_dtype must be one of \['float32', 'bfloat16'\]"
+                                         r", got 'float16'"):
+        save_for_env(tmp_path / "a", env, storage_dtype="float16")
+    with pytest.raises(TypeError, match="storage_dtype must be a str, got dtype"):
+        save_for_env(tmp_path / "b", env, storage_dtype=torch.bfloat16)
+
+
+def test_unknown_storage_dtype_in_a_file_is_refused(saved, tmp_path: Path) -> None:
+    file, _ = saved
+    ckpt = load_checkpoint(file)
+    crafted = tmp_path / "crafted.safetensors"
+    config = {**ckpt.config, "storage_dtype": "float8"}
+    tensors = {f"model.{k}": v for k, v in ckpt.model.state_dict().items()}
+    save_file(tensors, str(crafted), metadata={"latentwrap": json.dumps(config)})
+    with pytest.raises(CheckpointError, match=r"stores its tensors as 'float8'"):
+        load_checkpoint(crafted)
