@@ -1,4 +1,4 @@
-"""``python -m pretrain``: pretrain a TCRL checkpoint for a task.
+"""``python -m pretrain`` (or ``latentwrap-pretrain``): pretrain a TCRL checkpoint for a task.
 
 Example:
     python -m pretrain --env dm_control/cartpole-swingup-v0 --steps 100000 --seed 1 --out runs/cs
@@ -9,16 +9,22 @@ Example:
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import difflib
+import inspect
 import json
 import sys
+import textwrap
 import typing
 from collections.abc import Sequence
 from pathlib import Path
 
 from pretrain.config import Config
 
-__all__ = ["main", "parse_args"]
+__all__ = ["main", "parse_args", "field_docs"]
+
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
 
 
 def _count(text: str) -> int:
@@ -32,50 +38,148 @@ def _count(text: str) -> int:
     return int(value)
 
 
-def _coerce(field: dataclasses.Field, text: str) -> object:
-    hint = typing.get_type_hints(Config)[field.name]
-    if typing.get_origin(hint) is dict:  # e.g. planner={"horizon": 8}
-        value = json.loads(text)
-        if not isinstance(value, dict):
-            raise ValueError(f"{field.name} takes a JSON object, got {text!r}")
-        return value
+def field_docs() -> dict[str, str]:
+    """Each :class:`~pretrain.config.Config` field's docstring, read from the class's source.
+
+    A dataclass field's docstring is a string statement after the field, which Python does not
+    keep at runtime; it is read here with ``ast``.
+
+    Example:
+        >>> field_docs()["batch_size"]
+        'Sub-trajectories per update.'
+    """
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(Config)))
+    except (OSError, TypeError):  # no source at hand: the help lists types and defaults only
+        return {}
+    docs: dict[str, str] = {}
+    body = tree.body[0].body
+    for node, after in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def _type_name(f: dataclasses.Field) -> str:
+    return f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+
+
+def _default(f: dataclasses.Field) -> object:
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def _fields_help() -> str:
+    """The help's list of every Config field: ``name: type = default`` and its docstring."""
+    docs = field_docs()
+    lines = ["Config fields, each as FIELD: TYPE = DEFAULT (set any with --set FIELD=VALUE;",
+             "the flags above set the fields of their name and win over --set):"]
+    for f in dataclasses.fields(Config):
+        lines.append(f"  {f.name}: {_type_name(f)} = {_default(f)!r}")
+        doc = " ".join(docs.get(f.name, "").replace("``", "").split())
+        if doc:
+            lines.append(textwrap.fill(doc, width=96, initial_indent=" " * 6,
+                                       subsequent_indent=" " * 6))
+    return "\n".join(lines)
+
+
+def _expected(f: dataclasses.Field) -> str:
+    """What a field takes, in words, for an error message."""
+    hint = typing.get_type_hints(Config)[f.name]
     args = [a for a in typing.get_args(hint) if a is not type(None)] or [hint]
-    base = args[0]
-    if text.lower() == "none" and type(None) in typing.get_args(hint):
+    base = dict if typing.get_origin(hint) is dict else args[0]
+    words = {int: "a whole number, 1e4 notation too", float: "a number", str: "text",
+             bool: "true or false", dict: "a JSON object"}.get(base, "a JSON value")
+    if type(None) in typing.get_args(hint):
+        words += ", or none"
+    return f"{_type_name(f)} ({words})"
+
+
+def _example(f: dataclasses.Field) -> str:
+    """A ``--set`` argument that would be accepted for the field."""
+    default = _default(f)
+    hint = typing.get_type_hints(Config)[f.name]
+    if typing.get_origin(hint) is dict:
+        return f"--set '{f.name}={{\"horizon\": 8}}'"
+    if default is None:
+        base = ([a for a in typing.get_args(hint) if a is not type(None)] or [hint])[0]
+        value = {int: "100", float: "0.1"}.get(base, "...")
+        return f"--set {f.name}={value} or --set {f.name}=none"
+    if isinstance(default, bool):
+        return f"--set {f.name}={str(not default).lower()}"
+    return f"--set {f.name}={default}"
+
+
+def _coerce(f: dataclasses.Field, text: str) -> object:
+    """``text`` as a value of the field's declared type.
+
+    Raises:
+        ValueError: If ``text`` is not such a value (the message says what is expected).
+    """
+    hint = typing.get_type_hints(Config)[f.name]
+    optional = type(None) in typing.get_args(hint)
+    if optional and text.lower() == "none":
         return None
+    if typing.get_origin(hint) is dict:  # e.g. planner={"horizon": 8}
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = None
+        if not isinstance(value, dict):
+            raise ValueError
+        return value
+    base = ([a for a in typing.get_args(hint) if a is not type(None)] or [hint])[0]
     if base is bool:
-        if text.lower() in ("1", "true", "yes"):
+        if text.lower() in _TRUE:
             return True
-        if text.lower() in ("0", "false", "no"):
+        if text.lower() in _FALSE:
             return False
-        raise ValueError(f"{field.name} takes true/false, got {text!r}")
+        raise ValueError
     if base is int:
         try:
             return _count(text)
-        except argparse.ArgumentTypeError as exc:
-            raise ValueError(str(exc)) from None
+        except argparse.ArgumentTypeError:
+            raise ValueError from None
     if base in (float, str):
         return base(text)
     return json.loads(text)
 
 
-def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
-    """Parses the command line into ``(config, resume, progress)``.
+def _set_value(item: str, fields: dict[str, dataclasses.Field]) -> tuple[str, object]:
+    """``FIELD=VALUE`` parsed into the field's name and its typed value.
 
-    Example:
-        >>> cfg, resume, _ = parse_args(["--env", "Pendulum-v1", "--steps", "1e4",
-        ...                              "--set", "batch_size=64"])
-        >>> cfg.env, cfg.steps, cfg.batch_size, resume
-        ('Pendulum-v1', 10000, 64, False)
+    Raises:
+        ValueError: Naming the field, what it takes and a form that works.
     """
-    p = argparse.ArgumentParser(prog="python -m pretrain", description=__doc__,
+    name, sep, text = item.partition("=")
+    if name not in fields:
+        close = difflib.get_close_matches(name, fields, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ValueError(f"--set {item}: {name!r} is not a Config field; {hint}"
+                         "`python -m pretrain --help` lists every field with its type and "
+                         "default")
+    f = fields[name]
+    if not sep:
+        raise ValueError(f"--set {item}: expected FIELD=VALUE, e.g. {_example(f)}")
+    try:
+        return name, _coerce(f, text)
+    except ValueError:
+        raise ValueError(f"--set {item}: {name} takes {_expected(f)}, got {text!r}; "
+                         f"e.g. {_example(f)}") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    prog = ("latentwrap-pretrain" if Path(sys.argv[0]).name == "latentwrap-pretrain"
+            else "python -m pretrain")
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=_fields_help(),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    d = Config()
-    p.add_argument("--env", default=None, help=f"Gymnasium env id (default {d.env})")
-    p.add_argument("--steps", default=None, type=_count,
-                   help="env steps (default by preset: 500k easy, 1M medium, 5M hard)")
-    p.add_argument("--seed", default=None, type=int, help=f"seed (default {d.seed})")
-    p.add_argument("--out", default=None, help=f"output directory (default {d.out})")
+    p.add_argument("--env", default=None, help="Gymnasium env id")
+    p.add_argument("--steps", default=None, type=_count, help="env steps to train for (1e5 too)")
+    p.add_argument("--seed", default=None, type=int, help="seed")
+    p.add_argument("--out", default=None, help="output directory")
     p.add_argument("--mode", default=None, choices=["ddpg", "dynamics"],
                    help="ddpg: TCRL (DDPG on latents); dynamics: TCRL-dynamics (MPPI only)")
     p.add_argument("--device", default=None, help="auto (CUDA when present), cpu, cuda, ...")
@@ -91,24 +195,36 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
                    help="continue the run in --out from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override any Config field (repeatable), e.g. --set batch_size=256")
+                   help="override any Config field (repeatable; listed below), e.g. "
+                        "--set batch_size=256")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
+    """Parses the command line into ``(config, resume, progress)``.
+
+    Example:
+        >>> cfg, resume, _ = parse_args(["--env", "Pendulum-v1", "--steps", "1e4",
+        ...                              "--set", "batch_size=64"])
+        >>> cfg.env, cfg.steps, cfg.batch_size, resume
+        ('Pendulum-v1', 10000, 64, False)
+    """
+    p = _parser()
     args = p.parse_args(argv)
 
     values: dict[str, object] = {}
     if args.resume:
-        out = Path(args.out or d.out)
+        out = Path(args.out or Config().out)
         saved = out / "config.json"
         if saved.is_file():
             values.update(json.loads(saved.read_text()))
     fields = {f.name: f for f in dataclasses.fields(Config)}
     for item in args.set:
-        name, sep, text = item.partition("=")
-        if not sep or name not in fields:
-            p.error(f"--set takes FIELD=VALUE with FIELD one of {sorted(fields)}; got {item!r}")
         try:
-            values[name] = _coerce(fields[name], text)
+            name, value = _set_value(item, fields)
         except ValueError as exc:
-            p.error(f"--set {item}: {exc}")
+            p.error(str(exc))
+        values[name] = value
     direct = {"env": args.env, "steps": args.steps,
               "seed": args.seed, "out": args.out, "mode": args.mode, "device": args.device,
               "threads": args.threads,
@@ -120,11 +236,11 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the CLI; returns the process exit code."""
+    """Runs the CLI; returns the process exit code (the ``latentwrap-pretrain`` entry point)."""
+    cfg, resume, progress = parse_args(argv)  # before the heavy imports: --help is quick
     from pretrain.agent import NonFiniteLossError
     from pretrain.trainer import Trainer
 
-    cfg, resume, progress = parse_args(argv)
     try:
         trainer = Trainer(cfg, resume=resume, progress=progress)
         result = trainer.run()

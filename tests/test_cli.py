@@ -4,6 +4,7 @@ SIGKILL that continue with ``--resume``."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import re
@@ -17,10 +18,10 @@ from typing import Any
 import gymnasium as gym
 import pytest
 import torch
-from conftest import NaNRewardEnv
 
+from conftest import NaNRewardEnv
 from latentwrap import load_checkpoint
-from pretrain.__main__ import main, parse_args
+from pretrain.__main__ import field_docs, main, parse_args
 from pretrain.config import Config
 from pretrain.resume import load_state
 from pretrain.trainer import RESUME_FILE, Trainer
@@ -95,14 +96,19 @@ def test_direct_flags_win_over_set() -> None:
 
 
 @pytest.mark.parametrize(("item", "message"), [
-    ("bogus=1", r"--set takes FIELD=VALUE with FIELD one of \[.*'batch_size'.*\]; got "
-                r"'bogus=1'"),
-    ("batch_size", r"got 'batch_size'"),
-    ("batch_size=abc", r"--set batch_size=abc: expected a whole number, got 'abc'"),
-    ("batch_size=1.5", r"--set batch_size=1.5: expected a whole number"),
-    ("bf16=maybe", r"bf16 takes true/false, got 'maybe'"),
-    ("lr=fast", r"--set lr=fast: could not convert string to float"),
-    ("planner=[1]", r"planner takes a JSON object"),
+    ("bogus=1", r"--set bogus=1: 'bogus' is not a Config field; `python -m pretrain --help` "
+                r"lists every field with its type and default"),
+    ("batch_siz=3", r"'batch_siz' is not a Config field; did you mean 'batch_size'\?"),
+    ("batch_size", r"--set batch_size: expected FIELD=VALUE, e.g. --set batch_size=512"),
+    ("batch_size=abc", r"--set batch_size=abc: batch_size takes int \(a whole number, 1e4 "
+                       r"notation too\), got 'abc'; e.g. --set batch_size=512"),
+    ("batch_size=1.5", r"batch_size takes int \(a whole number"),
+    ("latent_dim=big", r"latent_dim takes int \| None \(a whole number, 1e4 notation too, or "
+                       r"none\), got 'big'; e.g. --set latent_dim=100 or --set latent_dim=none"),
+    ("bf16=maybe", r"bf16 takes bool \(true or false\), got 'maybe'; e.g. --set bf16=true"),
+    ("lr=fast", r"--set lr=fast: lr takes float \(a number\), got 'fast'; e.g. --set lr=0.0003"),
+    ("planner=[1]", r"planner takes dict\[str, Any\] \(a JSON object\), got '\[1\]'"),
+    ("planner={bad", r"planner takes dict\[str, Any\] \(a JSON object\)"),
 ])
 def test_bad_set_is_a_usage_error(item: str, message: str,
                                   capsys: pytest.CaptureFixture) -> None:
@@ -110,6 +116,42 @@ def test_bad_set_is_a_usage_error(item: str, message: str,
         parse_args(["--set", item])
     assert exc.value.code == 2
     assert re.search(message, capsys.readouterr().err), item
+
+
+def test_help_lists_every_config_field_with_its_type_default_and_docstring(
+        capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    help_lines = text.splitlines()
+    docs = field_docs()
+    for f in dataclasses.fields(Config):
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING \
+            else f.default
+        line = f"  {f.name}: {f.type} = {default!r}"
+        assert line in help_lines, line
+        # the field's docstring follows its line (first words, as wrapped)
+        following = help_lines[help_lines.index(line) + 1].split()
+        assert following[:3] == docs[f.name].replace("``", "").split()[:3], f.name
+
+
+def test_field_docs_reads_every_field_docstring_from_the_source() -> None:
+    docs = field_docs()
+    assert set(docs) == {f.name for f in dataclasses.fields(Config)}
+    assert all(docs.values())
+    assert docs["lr"] == "Adam learning rate (model, actor, critic)."
+
+
+def test_help_needs_no_torch() -> None:
+    """``--help`` answers before the trainer (and torch) is imported."""
+    code = ("import sys; from pretrain.__main__ import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print('torch' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env=child_env())
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "False"
 
 
 def test_resume_reads_the_saved_config(tmp_path: Path) -> None:
