@@ -1,7 +1,8 @@
 """Where a benchmark figure came from: CPU model, load, torch and thread count, git revision.
 
 Every script in ``benchmarks/`` prints :func:`describe` beside its figures, so a committed
-figure names the machine and the code that produced it.
+figure names the machine and the code that produced it; the scripts in ``experiments/`` import
+it too (they put ``benchmarks/`` on ``sys.path`` first).
 """
 
 from __future__ import annotations
