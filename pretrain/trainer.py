@@ -64,17 +64,6 @@ class Trainer:
         progress: Show a progress bar.
     """
 
-    @classmethod
-    def from_run(cls, run: str | Path, *, progress: bool = False) -> Trainer:
-        """The trainer of run directory ``run``, restored from its last resume state.
-
-        Reads ``run/config.json`` and resumes; nothing is written until it trains or saves.
-        Diagnostic scripts use it to study a finished or interrupted run's snapshot.
-        """
-        cfg = Config(**json.loads((Path(run) / "config.json").read_text()))
-        cfg.out = str(run)
-        return cls(cfg, resume=True, progress=progress)
-
     def __init__(self, cfg: Config, *, resume: bool = False, progress: bool = True) -> None:
         self.cfg = cfg.resolved()
         cfg = self.cfg
@@ -151,6 +140,12 @@ class Trainer:
         return flat[-self.frame_channels:] if self.frame_channels else flat
 
     def _to_env(self, action: np.ndarray) -> np.ndarray:
+        """``[-1, 1]`` to the env's own action bounds.
+
+        Not Gymnasium's ``RescaleAction``: under it the env would report ``[-1, 1]`` as its
+        action space, and the checkpoint records the env's own bounds, which the wrappers and
+        the MPPI controller act in.
+        """
         return self.action_low + (action + 1.0) * 0.5 * (self.action_high - self.action_low)
 
     def _live_checkpoint(self) -> Checkpoint:
@@ -218,7 +213,9 @@ class Trainer:
                                 bool(terminated), bool(truncated))
                 ep_return += float(reward)
                 self.agent_step += 1
-                taken = int(info.get("env_steps", cfg.action_repeat))  # fewer at an episode end
+                # fewer at an episode end: latentwrap's ActionRepeat reports the env steps it
+                # took (Gymnasium's RepeatAction does not), and the pipeline counts env steps
+                taken = int(info.get("env_steps", cfg.action_repeat))
                 self.env_step += taken
                 bar.update(taken)
                 done = bool(terminated or truncated)
@@ -276,13 +273,9 @@ class Trainer:
               f"`python -m pretrain --resume --out {self.out}` continues", file=sys.stderr)
 
     # -------------------------------------------------------------------------- evaluation
-    def evaluate(self, episodes: int | None = None, *, explore: bool = False) -> float:
-        """Mean return over ``episodes`` evaluation episodes, acting greedily.
-
-        ``explore=True`` acts as training does (exploration noise at the current std) from the
-        same evaluation starts: a diagnostic, it draws from the trainer's generator.
-        """
-        return float(np.mean(self.evaluate_episodes(episodes, explore=explore)))
+    def evaluate(self, episodes: int | None = None) -> float:
+        """Mean return over ``episodes`` evaluation episodes, acting greedily."""
+        return float(np.mean(self.evaluate_episodes(episodes)))
 
     def update(self) -> dict[str, float]:
         """One agent update from a replay batch, as the loop makes every ``update_every`` steps."""
@@ -293,8 +286,7 @@ class Trainer:
         """The env seed of evaluation episode ``i``: every evaluation reuses the same starts."""
         return 10_000_019 + self.cfg.seed * 1000 + i
 
-    def evaluate_episodes(self, episodes: int | None = None, *,
-                          explore: bool = False) -> list[float]:
+    def evaluate_episodes(self, episodes: int | None = None) -> list[float]:
         """The return of each evaluation episode, in the order of their seeded starts."""
         episodes = self.cfg.eval_episodes if episodes is None else episodes
         returns = []
@@ -306,7 +298,7 @@ class Trainer:
             while not done:
                 if self._stop and self._evaluating:  # preemption's grace period is short
                     raise _EvaluationInterrupted
-                action = self._policy_action(obs, explore=explore).astype(np.float32)
+                action = self._policy_action(obs, explore=False).astype(np.float32)
                 obs, reward, terminated, truncated, _ = self.eval_env.step(self._to_env(action))
                 total += float(reward)
                 done = bool(terminated or truncated)
