@@ -30,7 +30,7 @@ def __getattr__(name: str) -> Any:
         try:
             from latentwrap import sb3
         except ModuleNotFoundError as exc:
-            if exc.name != "stable_baselines3":
+            if (exc.name or "").split(".")[0] != "stable_baselines3":
                 raise
             raise ModuleNotFoundError(
                 f"latentwrap.{name} needs stable-baselines3; install it with "
