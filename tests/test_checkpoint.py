@@ -12,11 +12,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, dict_space, save_for_env
 from gymnasium import spaces
 from safetensors.torch import save_file
 
 import latentwrap
+from conftest import FakeEnv, dict_space, save_for_env
 from latentwrap import Checkpoint, CheckpointError, ObservationSpec, WorldModel
 from latentwrap.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
 

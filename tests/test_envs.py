@@ -9,9 +9,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, dict_obs, dict_space, save_for_env
 from gymnasium import spaces
 
+from conftest import FakeEnv, dict_obs, dict_space, save_for_env
 from latentwrap import ActionRepeat, ObservationSpec, load_checkpoint, make_env
 from latentwrap.actions import require_box_actions
 from latentwrap.device import resolve_device

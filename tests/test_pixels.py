@@ -14,10 +14,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
+from conftest import FakeEnv
 from latentwrap import LatentObservationWrapper, WorldModel, make_env_from_checkpoint
 from latentwrap import rendering as pixels_module
 from latentwrap.checkpoint import save_checkpoint

@@ -11,8 +11,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import save_for_env
 
+from conftest import save_for_env
 from latentwrap import make_env
 
 torch.set_num_threads(1)

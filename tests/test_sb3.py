@@ -8,11 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, dict_obs, dict_space, save_for_env
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from conftest import FakeEnv, dict_obs, dict_space, save_for_env
 from latentwrap import LatentObservationWrapper, load_checkpoint
 from latentwrap.encoder import LatentEncoder
 from latentwrap.sb3 import (

@@ -14,10 +14,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, NaNRewardEnv
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+from conftest import FakeEnv, NaNRewardEnv
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
 from pretrain.agent import NonFiniteLossError
 from pretrain.config import Config

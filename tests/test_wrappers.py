@@ -9,11 +9,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import DICT_ENTRIES, FakeEnv, dict_obs, dict_space, save_for_env
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector.utils import batch_space
 
+from conftest import DICT_ENTRIES, FakeEnv, dict_obs, dict_space, save_for_env
 from latentwrap import (
     Checkpoint,
     LatentObservationVectorWrapper,
