@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -14,10 +13,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import FakeEnv, NaNRewardEnv
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
-from conftest import FakeEnv, NaNRewardEnv
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
 from pretrain.agent import NonFiniteLossError
 from pretrain.config import Config
@@ -475,29 +474,119 @@ def test_resume_accepts_a_state_written_before_a_config_field_existed(tmp_path) 
     assert resumed.env_step == 200 and resumed.cfg.pixels is False
 
 
-def test_greedy_evaluation_repeats_on_fixed_starts(tmp_path: Path) -> None:
-    """Greedy evaluation draws no noise, even at an exploration std of 1."""
-    trainer = Trainer(tiny(tmp_path, std_init=1.0, std_final=1.0), progress=False)
+def test_evaluate_explore_adds_noise_from_the_same_starts(tmp_path: Path) -> None:
+    """Greedy evaluation repeats exactly; the exploring diagnostic acts differently."""
+    trainer = Trainer(tiny(tmp_path, std_init=1.0, std_final=1.0, eval_fixed_starts=True),
+                      progress=False)
     greedy = trainer.evaluate(1)
     assert trainer.evaluate(1) == greedy  # same starts, no noise: the same episode
+    assert trainer.evaluate(1, explore=True) != greedy
 
 
 def test_evaluate_is_the_mean_of_evaluate_episodes(tmp_path: Path) -> None:
-    trainer = Trainer(tiny(tmp_path, eval_episodes=2), progress=False)
+    trainer = Trainer(tiny(tmp_path, eval_episodes=2, eval_fixed_starts=True), progress=False)
     returns = trainer.evaluate_episodes()
     assert len(returns) == 2 and returns[0] != returns[1]  # two different seeded starts
     assert trainer.evaluate() == pytest.approx(float(np.mean(returns)))
 
 
-def test_resume_restores_a_finished_run_from_its_directory(tmp_path: Path) -> None:
+def test_from_run_restores_the_run_snapshot_from_its_directory(tmp_path: Path) -> None:
     cfg = tiny(tmp_path, steps=200, eval_every=200, eval_episodes=1)
     trained = Trainer(cfg, progress=False)
     trained.run()
-    restored = Trainer(Config(**json.loads((tmp_path / "config.json").read_text())),
-                       resume=True, progress=False)
+    restored = Trainer.from_run(tmp_path)
     assert restored.env_step == trained.env_step == 200
     assert restored.cfg.to_dict() == trained.cfg.to_dict()
     for name, module in trained.agent.modules().items():
         assert_state_dicts_equal(restored.agent.modules()[name].state_dict(), module.state_dict(),
                                  name)
     assert restored.evaluate_episodes(1) == trained.evaluate_episodes(1)
+
+# ------------------------------------------------------------------------- evaluation starts
+def record_eval_starts(trainer: Trainer) -> list[tuple[int, np.ndarray]]:
+    """Records ``(seed, first observation)`` of every evaluation episode ``trainer`` runs."""
+    starts: list[tuple[int, np.ndarray]] = []
+    reset = trainer.eval_env.reset
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        obs, info = reset(*args, **kwargs)
+        starts.append((kwargs["seed"], np.array(obs)))
+        return obs, info
+
+    trainer.eval_env.reset = spy
+    return starts
+
+
+def test_each_evaluation_starts_new_episodes_by_default(tmp_path: Path) -> None:
+    trainer = Trainer(tiny(tmp_path, eval_episodes=2), progress=False)
+    assert trainer.cfg.eval_fixed_starts is False
+    starts = record_eval_starts(trainer)
+    trainer.evaluate()
+    trainer.evaluate()
+    seeds = [seed for seed, _ in starts]
+    assert len(set(seeds)) == 4 and trainer.eval_starts == 4
+    first, second = [obs for _, obs in starts[:2]], [obs for _, obs in starts[2:]]
+    assert not any(np.allclose(a, b) for a in first for b in second)
+
+
+def test_the_run_seed_reproduces_the_evaluation_starts(tmp_path: Path) -> None:
+    def starts_of(seed: int, out: str) -> list[tuple[int, np.ndarray]]:
+        trainer = Trainer(tiny(tmp_path / out, seed=seed, eval_episodes=2), progress=False)
+        starts = record_eval_starts(trainer)
+        trainer.evaluate_episodes()
+        trainer.evaluate_episodes()
+        return starts
+
+    a, b, other = starts_of(3, "a"), starts_of(3, "b"), starts_of(4, "c")
+    assert [s for s, _ in a] == [s for s, _ in b]
+    assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(a, b, strict=True))
+    assert not {s for s, _ in a} & {s for s, _ in other}
+
+
+def test_eval_fixed_starts_reuses_the_same_starts(tmp_path: Path) -> None:
+    trainer = Trainer(tiny(tmp_path, eval_episodes=2, eval_fixed_starts=True), progress=False)
+    starts = record_eval_starts(trainer)
+    first = trainer.evaluate_episodes()
+    assert trainer.evaluate_episodes() == first
+    assert [s for s, _ in starts[:2]] == [s for s, _ in starts[2:]]
+    assert starts[0][0] != starts[1][0]  # two episodes, two starts
+    assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(starts[:2], starts[2:],
+                                                                strict=True))
+
+
+def test_a_resumed_run_continues_the_stream_of_evaluation_starts(tmp_path: Path) -> None:
+    first = Trainer(tiny(tmp_path / "a", steps=200, eval_every=200), progress=False)
+    seen_first = record_eval_starts(first)
+    first.run()
+    resumed = Trainer(tiny(tmp_path / "a", steps=400, eval_every=200), resume=True,
+                      progress=False)
+    assert resumed.eval_starts == first.eval_starts == 1
+    seen_resumed = record_eval_starts(resumed)
+    resumed.run()
+    straight = Trainer(tiny(tmp_path / "b", steps=400, eval_every=200), progress=False)
+    seen_straight = record_eval_starts(straight)
+    straight.run()
+    seeds = [s for s, _ in seen_first + seen_resumed]
+    assert seeds == [s for s, _ in seen_straight] and len(set(seeds)) == 2
+
+
+def test_resume_loads_a_model_optimizer_state_saved_in_the_old_groups(tmp_path: Path) -> None:
+    """States written before the reward head was weight-decayed held it in the second group."""
+    from pretrain.resume import save_state
+
+    cfg = tiny(tmp_path, steps=300, eval_every=300)  # 100 steps after the seed episode
+    trained = Trainer(cfg, progress=False)
+    trained.run()
+    tensors, meta = load_state(tmp_path / RESUME_FILE)
+    groups = meta["optimizers"]["model"]["param_groups"]
+    n_reward = len(list(trained.agent.model.reward_head.parameters()))
+    decayed = groups[0]["params"]
+    groups[0]["params"], moved = decayed[:-n_reward], decayed[-n_reward:]
+    groups[1]["params"] = moved + groups[1]["params"]
+    groups[1]["weight_decay"] = 0.0
+    save_state(tmp_path / RESUME_FILE, tensors, meta)
+    resumed = Trainer(cfg, resume=True, progress=False)
+    assert_optimizers_equal(trained.agent.model_optim, resumed.agent.model_optim)
+    reward = {id(p) for p in resumed.agent.model.reward_head.parameters()}
+    group = resumed.agent.model_optim.param_groups[0]
+    assert reward <= {id(p) for p in group["params"]} and group["weight_decay"] == 1e-6
