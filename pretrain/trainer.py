@@ -65,17 +65,6 @@ class Trainer:
         progress: Show a progress bar.
     """
 
-    @classmethod
-    def from_run(cls, run: str | Path, *, progress: bool = False) -> Trainer:
-        """The trainer of run directory ``run``, restored from its last resume state.
-
-        Reads ``run/config.json`` and resumes; nothing is written until it trains or saves.
-        Diagnostic scripts use it to study a finished or interrupted run's snapshot.
-        """
-        cfg = Config(**json.loads((Path(run) / "config.json").read_text()))
-        cfg.out = str(run)
-        return cls(cfg, resume=True, progress=progress)
-
     def __init__(self, cfg: Config, *, resume: bool = False, progress: bool = True) -> None:
         self.cfg = cfg.resolved()
         cfg = self.cfg
@@ -137,6 +126,10 @@ class Trainer:
         #: since this Trainer started; not part of the resume state.
         self.history: list[tuple[int, dict[str, float]]] = []
         self._stop = False
+        #: an evaluation a stop request cut short: the resume state records it and the resumed
+        #: run redoes it before training on
+        self._eval_pending = False
+        self._evaluating = False  # inside the loop's evaluation, which a stop request ends
         if resume:
             self._load_resume()
 
@@ -150,6 +143,12 @@ class Trainer:
         return flat[-self.frame_channels:] if self.frame_channels else flat
 
     def _to_env(self, action: np.ndarray) -> np.ndarray:
+        """``[-1, 1]`` to the env's own action bounds.
+
+        Not Gymnasium's ``RescaleAction``: under it the env would report ``[-1, 1]`` as its
+        action space, and the checkpoint records the env's own bounds, which the wrappers and
+        the MPPI controller act in.
+        """
         return self.action_low + (action + 1.0) * 0.5 * (self.action_high - self.action_low)
 
     def _live_checkpoint(self) -> Checkpoint:
@@ -195,6 +194,8 @@ class Trainer:
         start = time.time()
         next_eval = (self.env_step // cfg.eval_every + 1) * cfg.eval_every
         try:
+            if self._eval_pending:  # resumed from a stop in the middle of an evaluation
+                self._evaluate_and_save(writer, time.time() - start)
             obs, ep_return, done = None, 0.0, True
             while self.env_step < cfg.steps and not self._stop:
                 if done:
@@ -215,7 +216,9 @@ class Trainer:
                                 bool(terminated), bool(truncated))
                 ep_return += float(reward)
                 self.agent_step += 1
-                taken = int(info.get("env_steps", cfg.action_repeat))  # fewer at an episode end
+                # fewer at an episode end: latentwrap's ActionRepeat reports the env steps it
+                # took (Gymnasium's RepeatAction does not), and the pipeline counts env steps
+                taken = int(info.get("env_steps", cfg.action_repeat))
                 self.env_step += taken
                 bar.update(taken)
                 done = bool(terminated or truncated)
@@ -268,17 +271,14 @@ class Trainer:
         if self._stop:  # second signal: stop now
             raise KeyboardInterrupt
         self._stop = True
-        print(f"\nstopping at env step {self.env_step} (signal {signum}); saving, then "
+        during = " (the evaluation there is redone on resume)" if self._evaluating else ""
+        print(f"\nstopping at env step {self.env_step}{during} (signal {signum}); saving, then "
               f"`python -m pretrain --resume --out {self.out}` continues", file=sys.stderr)
 
     # -------------------------------------------------------------------------- evaluation
-    def evaluate(self, episodes: int | None = None, *, explore: bool = False) -> float:
-        """Mean return over ``episodes`` evaluation episodes, acting greedily.
-
-        ``explore=True`` acts as training does (exploration noise at the current std) from the
-        evaluation starts: a diagnostic, it draws from the trainer's generator.
-        """
-        return float(np.mean(self.evaluate_episodes(episodes, explore=explore)))
+    def evaluate(self, episodes: int | None = None) -> float:
+        """Mean return over ``episodes`` evaluation episodes, acting greedily."""
+        return float(np.mean(self.evaluate_episodes(episodes)))
 
     def update(self) -> dict[str, float]:
         """One agent update from a replay batch, as the loop makes every ``update_every`` steps."""
@@ -299,8 +299,7 @@ class Trainer:
         entropy = (self.cfg.seed, _EVAL_STREAM_KEY, self.eval_starts + i)
         return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
-    def evaluate_episodes(self, episodes: int | None = None, *,
-                          explore: bool = False) -> list[float]:
+    def evaluate_episodes(self, episodes: int | None = None) -> list[float]:
         """The return of each evaluation episode, in the order of their seeded starts
         (:meth:`eval_seed`); once all are done the stream of starts moves on past them."""
         episodes = self.cfg.eval_episodes if episodes is None else episodes
@@ -311,7 +310,9 @@ class Trainer:
                 self.planner.reset()
             total, done = 0.0, False
             while not done:
-                action = self._policy_action(obs, explore=explore).astype(np.float32)
+                if self._stop and self._evaluating:  # preemption's grace period is short
+                    raise _EvaluationInterrupted
+                action = self._policy_action(obs, explore=False).astype(np.float32)
                 obs, reward, terminated, truncated, _ = self.eval_env.step(self._to_env(action))
                 total += float(reward)
                 done = bool(terminated or truncated)
@@ -322,7 +323,17 @@ class Trainer:
         return returns
 
     def _evaluate_and_save(self, writer: Any, wall: float) -> None:
-        self.last_eval = self.evaluate()
+        self._evaluating = True
+        try:
+            self.last_eval = self.evaluate()
+        except _EvaluationInterrupted:
+            # Acting draws from no RNG the state keeps, so the state before the evaluation is
+            # the one after it: the loop saves it, marked for the evaluation to be redone.
+            self._eval_pending = True
+            return
+        finally:
+            self._evaluating = False
+        self._eval_pending = False
         row = {"env_step": self.env_step, "eval_return": round(self.last_eval, 3),
                "episodes": self.episode, "wall_time_s": round(wall, 1)}
         self.eval_rows.append(row)
@@ -348,7 +359,8 @@ class Trainer:
         meta["np_random"] = self.np_random.bit_generator.state
         meta["counters"] = {"env_step": self.env_step, "agent_step": self.agent_step,
                             "episode": self.episode, "last_eval": self.last_eval,
-                            "eval_starts": self.eval_starts}
+                            "eval_starts": self.eval_starts,
+                            "eval_pending": self._eval_pending}
         save_state(self.out / RESUME_FILE, tensors, meta)
         self._save_checkpoint()
 
@@ -399,8 +411,13 @@ class Trainer:
         self.last_eval = counters["last_eval"]
         # an older state lacks the count (its evaluations reused fixed starts): begin the stream
         self.eval_starts = int(counters.get("eval_starts", 0))
+        self._eval_pending = bool(counters.get("eval_pending", False))
         for name in (EVAL_FILE, LOSSES_FILE, EPISODES_FILE):
             _drop_rows_after(self.out / name, self.env_step)
+
+
+class _EvaluationInterrupted(Exception):
+    """A stop request ended the loop's evaluation before its last episode was done."""
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:

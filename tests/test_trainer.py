@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -13,10 +14,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, NaNRewardEnv
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+from conftest import FakeEnv, NaNRewardEnv
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
 from pretrain.agent import NonFiniteLossError
 from pretrain.config import Config
@@ -474,13 +475,12 @@ def test_resume_accepts_a_state_written_before_a_config_field_existed(tmp_path) 
     assert resumed.env_step == 200 and resumed.cfg.pixels is False
 
 
-def test_evaluate_explore_adds_noise_from_the_same_starts(tmp_path: Path) -> None:
-    """Greedy evaluation repeats exactly; the exploring diagnostic acts differently."""
+def test_greedy_evaluation_repeats_on_fixed_starts(tmp_path: Path) -> None:
+    """Greedy evaluation draws no noise, even at an exploration std of 1."""
     trainer = Trainer(tiny(tmp_path, std_init=1.0, std_final=1.0, eval_fixed_starts=True),
                       progress=False)
     greedy = trainer.evaluate(1)
     assert trainer.evaluate(1) == greedy  # same starts, no noise: the same episode
-    assert trainer.evaluate(1, explore=True) != greedy
 
 
 def test_evaluate_is_the_mean_of_evaluate_episodes(tmp_path: Path) -> None:
@@ -490,17 +490,19 @@ def test_evaluate_is_the_mean_of_evaluate_episodes(tmp_path: Path) -> None:
     assert trainer.evaluate() == pytest.approx(float(np.mean(returns)))
 
 
-def test_from_run_restores_the_run_snapshot_from_its_directory(tmp_path: Path) -> None:
+def test_resume_restores_a_finished_run_from_its_directory(tmp_path: Path) -> None:
     cfg = tiny(tmp_path, steps=200, eval_every=200, eval_episodes=1)
     trained = Trainer(cfg, progress=False)
     trained.run()
-    restored = Trainer.from_run(tmp_path)
+    restored = Trainer(Config(**json.loads((tmp_path / "config.json").read_text())),
+                       resume=True, progress=False)
     assert restored.env_step == trained.env_step == 200
     assert restored.cfg.to_dict() == trained.cfg.to_dict()
     for name, module in trained.agent.modules().items():
         assert_state_dicts_equal(restored.agent.modules()[name].state_dict(), module.state_dict(),
                                  name)
     assert restored.evaluate_episodes(1) == trained.evaluate_episodes(1)
+
 
 # ------------------------------------------------------------------------- evaluation starts
 def record_eval_starts(trainer: Trainer) -> list[tuple[int, np.ndarray]]:
