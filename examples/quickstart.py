@@ -1,49 +1,135 @@
-"""Quickstart: pretrain a TCRL checkpoint on a DMC task, then wrap the env with it.
+"""Quickstart: latentwrap at work in about a minute on a CPU.
 
-    python examples/quickstart.py                  # cartpole-swingup, 20k env steps
-    python examples/quickstart.py --quick          # a tiny run that only checks the plumbing
+    python examples/quickstart.py                  # shipped checkpoint, then a 6,000-step pretrain
+    python examples/quickstart.py --quick          # a tiny pretrain that only checks the plumbing
 
-It trains with ``python -m pretrain``'s machinery, wraps the rebuilt env with
-``LatentObservationWrapper`` and prints the latent observations of a few steps.
+1. Loads the shipped cartpole-swingup checkpoint, wraps the env with ``LatentObservationWrapper``
+   and prints the latent space; runs the checkpoint's DDPG actor on latents and random actions
+   from the same starts, and prints both returns.
+2. Pretrains a small TCRL model on ``Pendulum-v1`` (the same machinery as ``python -m pretrain``),
+   prints its evaluation returns beside random actions', and wraps the env with the new
+   checkpoint.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
+from collections.abc import Callable
+from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+import torch
 
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
+from latentwrap.policy import load_policy
 from pretrain.config import Config
 from pretrain.trainer import Trainer
+
+SHIPPED = "checkpoints/cartpole-swingup"
+#: What a previous run of this script leaves in ``--out``; replaced on the next run.
+RUN_FILES = ("config.json", "eval.csv", "losses.csv", "episodes.csv", "latentwrap.safetensors",
+             "resume.safetensors", "provenance.json", "tb")
+
+
+def episode_return(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], seed: int) -> float:
+    """The return of one episode from ``env.reset(seed=seed)``, acting with ``act(obs)``."""
+    obs, _ = env.reset(seed=seed)
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(act(obs))
+        total += float(reward)
+        done = bool(terminated or truncated)
+    return total
+
+
+def use_shipped_checkpoint(path: str, episodes: int) -> None:
+    """Wraps the checkpoint's env and compares its DDPG actor with random actions."""
+    ckpt = load_checkpoint(path)
+    env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
+    print(f"checkpoint {path}: {ckpt.config['env']['id']}, "
+          f"{ckpt.config['training'].get('env_steps')} env steps, "
+          f"action repeat {ckpt.action_repeat}")
+    print(f"  raw observation space: {env.env.observation_space}")
+    print(f"  latent observation space: {env.observation_space}")
+    z, _ = env.reset(seed=0)
+    print(f"  first latent[:5]: {np.round(z[:5], 3)}  |z| {np.linalg.norm(z):.2f}")
+
+    actor, _ = load_policy(ckpt)
+    low, high = ckpt.action_low, ckpt.action_high
+
+    def ddpg(z: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            a = actor(torch.as_tensor(z).unsqueeze(0))[0].numpy()
+        return low + (a + 1.0) * 0.5 * (high - low)  # the actor acts in [-1, 1]
+
+    env.action_space.seed(0)
+    seeds = range(episodes)
+    actor_returns = [episode_return(env, ddpg, s) for s in seeds]
+    random_returns = [episode_return(env, lambda _: env.action_space.sample(), s) for s in seeds]
+    print(f"  DDPG actor on latents, {episodes} episode(s): return "
+          f"{np.mean(actor_returns):.1f}   random actions: {np.mean(random_returns):.1f}")
+
+
+def pretrain_small(out: Path, steps: int, threads: int, quick: bool) -> None:
+    """A small TCRL run on Pendulum-v1, then the env wrapped with its checkpoint."""
+    for name in RUN_FILES:  # a previous run of this script: start afresh
+        target = out / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+    # Small model, fast exploration decay and a higher learning rate, so that Pendulum's
+    # evaluation return rises within a few thousand env steps.
+    cfg = Config(env="Pendulum-v1", steps=steps, out=str(out), seed=1, threads=threads,
+                 hidden_dim=64, batch_size=64, lr=1e-3, seed_episodes=2,
+                 std_duration=max(steps // 3, 1), eval_every=max(steps // 6, 200),
+                 eval_episodes=1 if quick else 3)
+    print(f"\npretraining on {cfg.env}: {steps} env steps, hidden {cfg.hidden_dim}, "
+          f"batch {cfg.batch_size} -> {out}")
+    trainer = Trainer(cfg, progress=not quick)
+    result = trainer.run()
+
+    # Random actions from the evaluation's own starts: the bar the evaluations should clear.
+    env = trainer.eval_env
+    env.action_space.seed(0)
+    random_return = np.mean([
+        episode_return(env, lambda _: env.action_space.sample(), trainer.eval_seed(i))
+        for i in range(cfg.eval_episodes)
+    ])
+    for row in trainer.eval_rows:
+        print(f"  env step {row['env_step']:>6}: eval return {row['eval_return']:8.1f}")
+    print(f"  random actions, same starts: {random_return:8.1f}")
+    print(f"pretrained {result['env_step']} env steps, eval return {result['eval_return']:.1f}")
+
+    # Use the new checkpoint: the env it was trained on, observed through its latent.
+    ckpt = load_checkpoint(out)
+    env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
+    z, _ = env.reset(seed=0)
+    for t in range(3):
+        z, reward, *_ = env.step(env.action_space.sample())
+        print(f"  step {t}: latent[:4] {np.round(z[:4], 3)}  |z| {np.linalg.norm(z):.2f}  "
+              f"reward {reward:.3f}")
+    print(f"observation space: {env.observation_space}")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="dm_control/cartpole-swingup-v0")
-    p.add_argument("--steps", type=int, default=20_000)
-    p.add_argument("--out", default="runs/quickstart")
-    p.add_argument("--quick", action="store_true", help="tiny model and budget (CI)")
+    p.add_argument("--ckpt", default=SHIPPED, help=f"checkpoint to load first (default {SHIPPED})")
+    p.add_argument("--steps", type=int, default=6_000, help="env steps to pretrain Pendulum-v1")
+    p.add_argument("--out", default="runs/quickstart", help="directory of the new checkpoint")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--quick", action="store_true", help="1 episode and 600 env steps (CI)")
     args = p.parse_args()
 
-    cfg = Config(env=args.env, steps=args.steps, out=args.out, eval_every=args.steps,
-                 eval_episodes=3)
-    if args.quick:
-        cfg = Config(env=args.env, steps=2_000, out=args.out, eval_every=2_000, eval_episodes=1,
-                     seed_episodes=1, hidden_dim=32, batch_size=32)
-    result = Trainer(cfg, progress=not args.quick).run()
-    print(f"pretrained {result['env_step']} env steps, eval return {result['eval_return']:.1f}")
-
-    # Use 1: wrap the env the checkpoint was trained on, and read latents instead of states.
-    ckpt = load_checkpoint(args.out)
-    env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
-    z, _ = env.reset(seed=0)
-    for t in range(3):
-        z, reward, *_ = env.step(env.action_space.sample())
-        print(f"step {t}: latent[:4] {np.round(z[:4], 3)}  |z| {np.linalg.norm(z):.2f}  "
-              f"reward {reward:.3f}")
-    print(f"observation space: {env.observation_space}")
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not (out / "config.json").is_file():
+        p.error(f"{out} exists and is not a pretraining run; pass another --out")
+    torch.set_num_threads(args.threads)
+    use_shipped_checkpoint(args.ckpt, episodes=1 if args.quick else 2)
+    pretrain_small(out, 600 if args.quick else args.steps, args.threads, args.quick)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -23,9 +24,37 @@ def run_example(script: str, *args: str, timeout: int = 180) -> str:
 
 
 def test_quickstart(tmp_path) -> None:
+    # the shipped checkpoint first, then a tiny Pendulum pretrain into --out
     out = run_example("quickstart.py", "--out", str(tmp_path / "ckpt"))
-    assert "pretrained 2000 env steps" in out
-    assert "observation space: Box(-inf, inf, (50,), float32)" in out
+    assert "checkpoint checkpoints/cartpole-swingup: dm_control/cartpole-swingup-v0" in out
+    assert "latent observation space: Box(-inf, inf, (50,), float32)" in out
+    returns = re.search(r"DDPG actor on latents, 1 episode\(s\): return (-?[\d.]+)\s+"
+                        r"random actions: (-?[\d.]+)", out)
+    assert returns is not None, out
+    assert float(returns[1]) > float(returns[2]) + 300  # the shipped actor swings the pole up
+    assert "pretrained 600 env steps" in out
+    assert "random actions, same starts:" in out
+    assert (tmp_path / "ckpt" / "latentwrap.safetensors").is_file()
+    assert out.rstrip().endswith("observation space: Box(-inf, inf, (50,), float32)")
+
+
+def test_quickstart_reruns_into_its_own_output_and_refuses_another_directory(tmp_path) -> None:
+    run_example("quickstart.py", "--out", str(tmp_path / "ckpt"))
+    out = run_example("quickstart.py", "--out", str(tmp_path / "ckpt"))  # replaces its own run
+    assert "pretrained 600 env steps" in out
+    eval_rows = (tmp_path / "ckpt" / "eval.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[0] for row in eval_rows] == ["200", "400", "600"]
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "quickstart.py"), "--quick", "--out",
+         str(tmp_path / "other")], cwd=ROOT, capture_output=True, text=True, timeout=180,
+        env=env, check=False,
+    )
+    assert done.returncode != 0
+    assert "is not a pretraining run; pass another --out" in done.stderr
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
 def test_sb3_on_latents(tmp_path) -> None:
