@@ -107,6 +107,32 @@ class Checkpoint:
         """Env steps per model step at training time."""
         return int(self.config["env"].get("action_repeat", 1))
 
+    def save(self, path: str | os.PathLike, *, storage_dtype: str = "float32") -> Path:
+        """Writes this checkpoint (model, config, extra tensors) again, e.g. in bf16.
+
+        Args:
+            path: A ``.safetensors`` file, or a directory (created) for ``latentwrap.safetensors``.
+            storage_dtype: As in :func:`save_checkpoint`.
+
+        Returns:
+            The file written.
+
+        Example:
+            >>> import tempfile, gymnasium as gym
+            >>> from latentwrap import WorldModel, save_checkpoint, load_checkpoint
+            >>> env = gym.make("Pendulum-v1")
+            >>> with tempfile.TemporaryDirectory() as d:
+            ...     model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+            ...     _ = save_checkpoint(f"{d}/a", model, observation_space=env.observation_space,
+            ...                         action_space=env.action_space)
+            ...     _ = load_checkpoint(f"{d}/a").save(f"{d}/b", storage_dtype="bfloat16")
+            ...     load_checkpoint(f"{d}/b").config["storage_dtype"]
+            'bfloat16'
+        """
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        tensors.update(self.tensors)
+        return _write(path, tensors, dict(self.config), storage_dtype)
+
 
 def _resolve_file(path: str | os.PathLike) -> Path:
     path = Path(path)
@@ -214,24 +240,32 @@ def save_checkpoint(
         ValueError: For another ``storage_dtype``.
     """
     require_box_actions(action_space, "save_checkpoint")
+    config = checkpoint_config(
+        model, observation_space=observation_space, action_space=action_space, env_id=env_id,
+        action_repeat=action_repeat, env_kwargs=env_kwargs, pixels=pixels, env_steps=env_steps,
+        eval_return=eval_return, training=training, extra=extra,
+    )
+    all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    for name, value in (tensors or {}).items():
+        if name.startswith("model."):
+            raise ValueError(f"extra tensor names must not start with 'model.', got {name!r}")
+        all_tensors[name] = value
+    return _write(path, all_tensors, config, storage_dtype)
+
+
+def _write(
+    path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], config: dict[str, Any],
+    storage_dtype: str,
+) -> Path:
+    """Stores ``tensors`` (in ``storage_dtype``) and ``config`` by temp file + rename."""
     if not isinstance(storage_dtype, str):
         raise TypeError(f"storage_dtype must be a str, got {type(storage_dtype).__name__}")
     if storage_dtype not in STORAGE_DTYPES:
         raise ValueError(
             f"storage_dtype must be one of {list(STORAGE_DTYPES)}, got {storage_dtype!r}"
         )
-    config = checkpoint_config(
-        model, observation_space=observation_space, action_space=action_space, env_id=env_id,
-        action_repeat=action_repeat, env_kwargs=env_kwargs, pixels=pixels, env_steps=env_steps,
-        eval_return=eval_return, training=training, extra=extra,
-    )
     config["storage_dtype"] = storage_dtype
-    all_tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-    for name, value in (tensors or {}).items():
-        if name.startswith("model."):
-            raise ValueError(f"extra tensor names must not start with 'model.', got {name!r}")
-        all_tensors[name] = value
-    all_tensors = {k: v.detach().to("cpu").contiguous() for k, v in all_tensors.items()}
+    all_tensors = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
     if storage_dtype == "bfloat16":
         all_tensors = {k: v.to(torch.bfloat16) if v.is_floating_point() else v
                        for k, v in all_tensors.items()}

@@ -385,3 +385,23 @@ def test_unknown_storage_dtype_in_a_file_is_refused(saved, tmp_path: Path) -> No
     save_file(tensors, str(crafted), metadata={"latentwrap": json.dumps(config)})
     with pytest.raises(CheckpointError, match=r"stores its tensors as 'float8'"):
         load_checkpoint(crafted)
+
+
+def test_a_loaded_checkpoint_saved_again_in_bf16_keeps_its_config_and_extra_tensors(tmp_path):
+    env = gym.make("Pendulum-v1")
+    model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+    save_checkpoint(tmp_path / "a", model, observation_space=env.observation_space,
+                    action_space=env.action_space, env_id="Pendulum-v1", env_steps=123,
+                    tensors={"actor.w": torch.randn(4, 3)})
+    original = load_checkpoint(tmp_path / "a")
+    original.save(tmp_path / "b", storage_dtype="bfloat16")
+    again = load_checkpoint(tmp_path / "b")
+    assert again.config["storage_dtype"] == "bfloat16"
+    assert again.config["training"]["env_steps"] == 123
+    assert again.config["env"]["id"] == "Pendulum-v1"
+    assert torch.equal(again.tensors["actor.w"],
+                       original.tensors["actor.w"].to(torch.bfloat16).float())
+    for name, value in original.model.state_dict().items():
+        if value.is_floating_point():
+            assert torch.equal(again.model.state_dict()[name], value.to(torch.bfloat16).float())
+    assert original.config.get("storage_dtype") == "float32"  # the loaded one is not changed
