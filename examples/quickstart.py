@@ -81,11 +81,12 @@ def pretrain_small(out: Path, steps: int, threads: int, quick: bool) -> None:
         elif target.exists():
             target.unlink()
     # Small model, fast exploration decay and a higher learning rate, so that Pendulum's
-    # evaluation return rises within a few thousand env steps.
+    # evaluation return rises within a few thousand env steps; every evaluation from the same
+    # starts, so that the returns compare with each other and with random actions'.
     cfg = Config(env="Pendulum-v1", steps=steps, out=str(out), seed=1, threads=threads,
                  hidden_dim=64, batch_size=64, lr=1e-3, seed_episodes=2,
                  std_duration=max(steps // 3, 1), eval_every=max(steps // 6, 200),
-                 eval_episodes=1 if quick else 3)
+                 eval_episodes=1 if quick else 3, eval_fixed_starts=True)
     print(f"\npretraining on {cfg.env}: {steps} env steps, hidden {cfg.hidden_dim}, "
           f"batch {cfg.batch_size} -> {out}")
     trainer = Trainer(cfg, progress=not quick)
