@@ -4,6 +4,13 @@ Per update, in this order: consistency update of encoder + dynamics + reward, cr
 actor update, then the EMA updates of the momentum encoder and the target critics. Actor and
 critic see latents of the ONLINE encoder, detached: their gradients never reach the encoder.
 
+An update either returns its metrics as floats and raises at once on a NaN/inf loss (the
+default), or, with ``lazy=True``, reads nothing back from the device: its metrics stay 0-dim
+tensors and finding a non-finite loss is left to the caller (:class:`pretrain.metrics.LazyMetrics`
+keeps the flags on the device). Each ``float()`` of a CUDA tensor waits for the GPU, so the
+eager update stalls the kernel queue at each of its checks. (Capturing the update in a CUDA
+graph would go further; it is not done.)
+
 Example:
     >>> import torch
     >>> from pretrain.agent import Agent
@@ -25,12 +32,24 @@ from torch import nn
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.policy import Actor, Critic
 
-__all__ = ["Actor", "Critic", "Agent", "NonFiniteLossError", "linear_schedule",
+__all__ = ["Actor", "Critic", "Agent", "Metrics", "NonFiniteLossError", "linear_schedule",
            "model_optimizer", "straight_through_clamp"]
+
+#: An update's metrics: floats, or 0-dim tensors still on the device (``lazy=True``).
+Metrics = dict[str, Any]
 
 
 class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN or inf; the message names the loss."""
+    """A loss became NaN or inf; the message names the loss.
+
+    Args:
+        message: What became non-finite.
+        env_step: The env step of the update whose loss it was, where the raiser knows it.
+    """
+
+    def __init__(self, message: str, env_step: int | None = None) -> None:
+        super().__init__(message)
+        self.env_step = env_step
 
 
 def linear_schedule(init: float, final: float, duration: int, step: int) -> float:
@@ -195,15 +214,27 @@ class Agent:
         return opts
 
     # --------------------------------------------------------------------------------- updates
-    def update(self, batch: Any, *, std: float = 0.0,
-               generator: torch.Generator | None = None) -> dict[str, float]:
-        """One full update from a replay batch; returns a flat dict of floats.
+    def update(self, batch: Any, *, std: float = 0.0, generator: torch.Generator | None = None,
+               lazy: bool = False) -> Metrics:
+        """One full update from a replay batch (on the agent's device).
+
+        Args:
+            batch: A :class:`~pretrain.buffer.Batch`.
+            std: Exploration std (the target-policy smoothing noise scale).
+            generator: Source of the noise (and of the augmentation).
+            lazy: Read nothing back from the device: the metrics stay 0-dim tensors (except
+                ``train/std``) and no loss is checked; a non-finite loss then steps the
+                optimisers, and the caller must look for it before keeping the weights.
+
+        Returns:
+            A flat dict of floats, or of tensors with ``lazy``.
 
         Raises:
-            NonFiniteLossError: If a loss is NaN or inf (nothing is stepped with it).
+            NonFiniteLossError: If a loss is NaN or inf (nothing is stepped with it); never with
+                ``lazy``.
         """
         obs = batch.obs if self.augment is None else self.augment(batch.obs, generator)
-        metrics = self.update_model(obs, batch)
+        metrics = self.update_model(obs, batch, lazy=lazy)
         if self.policy:
             nstep_obs = batch.nstep_obs
             if self.augment is not None:
@@ -211,27 +242,28 @@ class Agent:
             with torch.no_grad(), self._autocast():
                 z_both = self.model.encode(torch.cat([obs[0], nstep_obs])).float()
             z, z_next = z_both.chunk(2)
-            metrics.update(self.update_critic(z, z_next, batch, std, generator))
-            metrics.update(self.update_actor(z, std, generator))
+            metrics.update(self.update_critic(z, z_next, batch, std, generator, lazy=lazy))
+            metrics.update(self.update_actor(z, std, generator, lazy=lazy))
             self.soft_update_critic()
         self.model.update_momentum(self.tau)
         return metrics
 
-    def update_model(self, obs: torch.Tensor, batch: Any) -> dict[str, float]:
+    def update_model(self, obs: torch.Tensor, batch: Any, *, lazy: bool = False) -> Metrics:
         """The consistency update of encoder, dynamics and reward (and inverse dynamics)."""
         with self._autocast():
             loss, parts = consistency_loss(
                 self.model, obs, batch.actions, batch.rewards, mask=batch.mask, rho=self.rho,
                 state_coef=self.state_coef, reward_coef=self.reward_coef, kind=self.loss_kind,
             )
-        _check_finite(loss, "loss/consistency")
+        if not lazy:
+            _check_finite(loss, "loss/consistency")
         self.model_optim.zero_grad(set_to_none=True)
         (loss / self.horizon).backward()  # the authors scale the gradient by 1/H
         grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
         self.model_optim.step()
-        out = {"loss/consistency": float(loss.detach()), "loss/model_grad_norm": float(grad_norm)}
-        out.update({f"loss/{k}": float(v) for k, v in parts.items()})
-        return out
+        out = {"loss/consistency": loss, "loss/model_grad_norm": grad_norm}
+        out.update({f"loss/{k}": v for k, v in parts.items()})
+        return _metrics(out, lazy)
 
     def _smoothed(self, z: torch.Tensor, std: float, generator: torch.Generator | None, *,
                   straight_through: bool = False) -> torch.Tensor:
@@ -244,7 +276,7 @@ class Agent:
         return straight_through_clamp(sample) if straight_through else sample.clamp(-1.0, 1.0)
 
     def update_critic(self, z: torch.Tensor, z_next: torch.Tensor, batch: Any, std: float,
-                      generator: torch.Generator | None) -> dict[str, float]:
+                      generator: torch.Generator | None, *, lazy: bool = False) -> Metrics:
         """Twin-Q regression on the n-step target ``R + gamma^k min Q_tar(z', pi(z') + eps)``."""
         z, z_next = z.detach(), z_next.detach()  # the critic never trains the encoder
         with torch.no_grad(), self._autocast():
@@ -254,14 +286,15 @@ class Agent:
         with self._autocast():
             q1, q2 = self.critic(z, batch.actions[0])
             loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
-        _check_finite(loss, "loss/critic")
+        if not lazy:
+            _check_finite(loss, "loss/critic")
         self.critic_optim.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_optim.step()
-        return {"loss/critic": float(loss.detach()), "train/q": float(q1.detach().float().mean())}
+        return _metrics({"loss/critic": loss, "train/q": q1.detach().float().mean()}, lazy)
 
-    def update_actor(self, z: torch.Tensor, std: float,
-                     generator: torch.Generator | None) -> dict[str, float]:
+    def update_actor(self, z: torch.Tensor, std: float, generator: torch.Generator | None, *,
+                     lazy: bool = False) -> Metrics:
         """Deterministic policy gradient through ``min(Q1, Q2)``; the critic is not stepped.
 
         The smoothed action is clamped to ``[-1, 1]`` straight-through: a sample past the bound
@@ -272,13 +305,14 @@ class Agent:
             with self._autocast():
                 q1, q2 = self.critic(z, self._smoothed(z, std, generator, straight_through=True))
                 loss = -torch.min(q1, q2).float().mean()
-            _check_finite(loss, "loss/actor")
+            if not lazy:
+                _check_finite(loss, "loss/actor")
             self.actor_optim.zero_grad(set_to_none=True)
             loss.backward()
             self.actor_optim.step()
         finally:
             self.critic.requires_grad_(True)
-        return {"loss/actor": float(loss.detach()), "train/std": float(std)}
+        return {**_metrics({"loss/actor": loss}, lazy), "train/std": float(std)}
 
     @torch.no_grad()
     def soft_update_critic(self) -> None:
@@ -286,6 +320,13 @@ class Agent:
         for p_tar, p in zip(self.critic_target.parameters(), self.critic.parameters(),
                             strict=True):
             p_tar.lerp_(p, self.tau)
+
+
+def _metrics(values: dict[str, torch.Tensor], lazy: bool) -> Metrics:
+    """Detached 0-dim tensors (``lazy``), or their floats."""
+    if lazy:
+        return {k: v.detach() for k, v in values.items()}
+    return {k: float(v.detach()) for k, v in values.items()}
 
 
 def _check_finite(loss: torch.Tensor, name: str) -> None:

@@ -30,6 +30,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -67,6 +68,36 @@ class Batch:
     nstep_reward: torch.Tensor
     nstep_discount: torch.Tensor
     nstep_obs: torch.Tensor
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """The batch's tensors by field name."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def to(self, device: str | torch.device) -> Batch:
+        """The batch on ``device``: one ``.to(device, non_blocking=True)`` per tensor.
+
+        A batch already there is returned as it is (the CPU pipeline samples where it trains).
+        Towards CUDA, each tensor is first copied into pinned (page-locked) host memory, so the
+        copy to the GPU runs asynchronously; pinning needs CUDA, and happens only where it is
+        available. The pinned blocks come from torch's caching host allocator, which keeps a
+        block until the copy that reads it is done.
+
+        Example:
+            >>> batch = Batch(*(torch.zeros(2) for _ in range(7)))
+            >>> batch.to("cpu") is batch, batch.to("meta").obs.device
+            (True, device(type='meta'))
+        """
+        device = torch.device(device)
+        tensors = self.tensors()
+        if all(t.device == device for t in tensors.values()):
+            return self
+        pin = device.type == "cuda" and torch.cuda.is_available()
+        moved = {}
+        for name, t in tensors.items():
+            if pin and t.device.type == "cpu":
+                t = t.pin_memory()
+            moved[name] = t.to(device, non_blocking=True)
+        return Batch(**moved)
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:

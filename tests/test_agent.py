@@ -108,7 +108,7 @@ def test_update_model_changes_encoder_and_critic_not() -> None:
 def test_policy_losses_never_reach_the_encoder(monkeypatch: pytest.MonkeyPatch) -> None:
     """With the consistency step disabled, a full update leaves the encoder untouched."""
     agent = make_agent()
-    monkeypatch.setattr(agent, "update_model", lambda obs, batch: {})
+    monkeypatch.setattr(agent, "update_model", lambda obs, batch, **kwargs: {})
     before = params(agent.model.encoder)
     critic_before, actor_before = params(agent.critic), params(agent.actor)
     agent.update(make_batch(), std=0.3)
