@@ -187,7 +187,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="torch CPU threads (1 per run when several runs share the cores)")
     p.add_argument("--eval-every", default=None, type=_count, help="env steps between evals")
     p.add_argument("--eval-episodes", default=None, type=int, help="episodes per evaluation")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast for the updates")
+    precision = p.add_mutually_exclusive_group()
+    precision.add_argument("--bf16", action="store_true",
+                           help="bfloat16 autocast for the updates (sets bf16=true)")
+    precision.add_argument("--fp32", action="store_true",
+                           help="float32 updates, the default (sets bf16=false)")
     p.add_argument("--pixels", action="store_true",
                    help="learn from rendered frames (set image_size, frame_stack, camera_id, "
                         "inverse_dynamics with --set)")
@@ -229,7 +233,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
               "seed": args.seed, "out": args.out, "mode": args.mode, "device": args.device,
               "threads": args.threads,
               "eval_every": args.eval_every,
-              "eval_episodes": args.eval_episodes, "bf16": True if args.bf16 else None,
+              "eval_episodes": args.eval_episodes,
+              "bf16": True if args.bf16 else (False if args.fp32 else None),
               "pixels": True if args.pixels else None}
     values.update({k: v for k, v in direct.items() if v is not None})
     return Config(**values), args.resume, not args.no_progress

@@ -143,7 +143,13 @@ class Config:
     evaluation takes the next starts of a stream seeded by ``seed`` (as the authors' evaluation
     env, whose episodes go on)."""
     bf16: bool = False
-    """Run the updates' matrix products in bfloat16 autocast (opt-in; fp32 by default)."""
+    """The updates' precision: ``True`` runs their matrix products in bfloat16 autocast
+    (``--bf16``), ``False`` in float32 (the default, ``--fp32``). The run prints it at start, with
+    a warning where the hardware has no native bf16."""
+    lazy_metrics: bool | None = None
+    """Keep each update's metrics on the device and read them back only for the logged update
+    (one per 100 agent steps), checking then for a NaN/inf loss in any update since (named with
+    its env step); ``None``: on for CUDA, off on the CPU (which checks every update)."""
     pixels: bool = False
     """Learn from rendered frames (CNN over stacked RGB frames, random-shift augmentation)."""
     image_size: int = 64
@@ -216,6 +222,16 @@ class Config:
                 raise ValueError(f"{name} must be in {interval}, got {value}")
         if self.loss not in ("cosine", "mse"):
             raise ValueError(f"loss must be 'cosine' or 'mse', got {self.loss!r}")
+
+    @property
+    def precision(self) -> str:
+        """``"bf16"`` or ``"fp32"``, as :attr:`bf16` says.
+
+        Example:
+            >>> Config().precision, Config(bf16=True).precision
+            ('fp32', 'bf16')
+        """
+        return "bf16" if self.bf16 else "fp32"
 
     def pixel_settings(self) -> dict[str, int]:
         """The pixel settings a checkpoint records (empty for state inputs)."""

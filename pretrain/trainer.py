@@ -8,6 +8,15 @@ losses (once per 100 agent steps) go to ``OUT/losses.csv`` and every training ep
 ``OUT/episodes.csv``, beside the TensorBoard logs in ``OUT/tb``: plain files a results folder can
 keep.
 
+On a GPU. The replay buffer lives in host memory; each update's batch goes to the device once,
+one asynchronous copy per tensor from pinned memory (:meth:`pretrain.buffer.Batch.to`). The
+update reads nothing back from the device except for the logged one (``Config.lazy_metrics``,
+on by default for CUDA): a NaN/inf loss of an update in between is found by a device-side flag
+(:class:`pretrain.metrics.LazyMetrics`), checked at each logged update, before every evaluation
+and save, and whenever the policy's action is not finite; the error names the env step of the
+update it came from. Acting still reads one action back per agent step, which the env needs.
+The update is not captured in a CUDA graph.
+
 Example:
     >>> from pretrain.config import Config
     >>> from pretrain.trainer import Trainer
@@ -29,6 +38,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +54,8 @@ from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
 from pretrain.augment import random_shift
 from pretrain.buffer import ReplayBuffer
 from pretrain.config import Config
+from pretrain.metrics import LazyMetrics, lazy_by_default, read_back
+from pretrain.precision import bf16_warning
 from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state
 
 __all__ = ["Trainer", "RESUME_FILE", "EVAL_FILE", "LOSSES_FILE", "EPISODES_FILE"]
@@ -100,13 +112,23 @@ class Trainer:
         stored_shape = self.spec.shape
         if cfg.pixels:
             stored_shape = (self.frame_channels, *self.spec.shape[1:])
+        # host storage (on a GPU too): each update moves its batch to the device
         self.buffer = ReplayBuffer(
             stored_shape, action_dim, horizon=cfg.horizon, n_step=cfg.n_step,
-            gamma=cfg.gamma, capacity=capacity, device=self.device,
+            gamma=cfg.gamma, capacity=capacity, device="cpu",
             obs_dtype=torch.uint8 if cfg.pixels else torch.float32,
             frame_stack=cfg.frame_stack if cfg.pixels else 1,
         )
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        #: draws the replay batches where they are built (on the host); on the CPU it is
+        #: ``generator`` itself
+        self.sample_generator = self.generator
+        if self.device.type != "cpu":
+            self.sample_generator = torch.Generator().manual_seed(cfg.seed)
+        #: whether updates leave their metrics on the device (``Config.lazy_metrics``)
+        self.lazy_metrics = (lazy_by_default(self.device) if cfg.lazy_metrics is None
+                             else cfg.lazy_metrics)
+        self.watch = LazyMetrics()
         self.np_random = np.random.default_rng(cfg.seed)
         self.env_step = 0
         self.agent_step = 0
@@ -184,13 +206,19 @@ class Trainer:
         cfg = self.cfg
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        print(f"precision {cfg.precision} on {self.device}"
+              f"{', metrics read back once per 100 agent steps' if self.lazy_metrics else ''}",
+              file=sys.stderr)
+        warning = bf16_warning(cfg.bf16, self.device)
+        if warning:
+            warnings.warn(warning, RuntimeWarning, stacklevel=2)
         writer = _summary_writer(self.out / "tb")
         bar = _progress_bar(cfg.steps, self.env_step, enabled=self.progress)
         previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         for sig in previous:
             signal.signal(sig, self._request_stop)
         seed_agent_steps = 0
-        metrics: dict[str, float] = {}
+        metrics: dict[str, float] | None = None
         start = time.time()
         next_eval = (self.env_step // cfg.eval_every + 1) * cfg.eval_every
         try:
@@ -211,6 +239,8 @@ class Trainer:
                 else:
                     action = self._policy_action(obs, explore=True)
                 action = action.astype(np.float32)
+                if self.watch.pending and not np.isfinite(action).all():
+                    self._check_updates()  # a NaN update since the last read-back, if any
                 obs, reward, terminated, truncated, info = self.env.step(self._to_env(action))
                 self.buffer.add(action, float(reward), self._stored(obs),
                                 bool(terminated), bool(truncated))
@@ -224,15 +254,13 @@ class Trainer:
                 done = bool(terminated or truncated)
 
                 if not seeding and self.agent_step % cfg.update_every == 0:
+                    # One update per 100 agent steps is logged, whatever update_every is.
+                    logged = self.agent_step % 100 < cfg.update_every
                     try:
-                        metrics = self.update()
+                        metrics = self._update(read=logged)
                     except NonFiniteLossError as exc:
-                        raise NonFiniteLossError(
-                            f"{exc} at env step {self.env_step}; stopped without overwriting the "
-                            f"last good checkpoint in {self.out}"
-                        ) from None
-                    # One update per 100 agent steps, whatever update_every is.
-                    if self.agent_step % 100 < cfg.update_every:
+                        raise self._stopped(exc) from None
+                    if metrics is not None and logged:
                         self.history.append((self.env_step, dict(metrics)))
                         for key, value in metrics.items():
                             writer.add_scalar(key, value, self.env_step)
@@ -281,9 +309,50 @@ class Trainer:
         return float(np.mean(self.evaluate_episodes(episodes)))
 
     def update(self) -> dict[str, float]:
-        """One agent update from a replay batch, as the loop makes every ``update_every`` steps."""
-        batch = self.buffer.sample(self.cfg.batch_size, generator=self.generator)
-        return self.agent.update(batch, std=self.std(), generator=self.generator)
+        """One agent update from a replay batch, as the loop makes every ``update_every`` steps.
+
+        Returns its metrics as floats (with :attr:`lazy_metrics`, after checking the updates
+        since the last read-back).
+
+        Raises:
+            NonFiniteLossError: If a loss is NaN or inf.
+        """
+        metrics = self._update(read=True)
+        assert metrics is not None
+        return metrics
+
+    def _update(self, *, read: bool) -> dict[str, float] | None:
+        """An update; its metrics as floats, or ``None`` when lazy and not ``read``."""
+        batch = self.buffer.sample(self.cfg.batch_size, generator=self.sample_generator)
+        batch = batch.to(self.device)
+        std = self.std()
+        if not self.lazy_metrics:
+            return self.agent.update(batch, std=std, generator=self.generator)
+        metrics = self.agent.update(batch, std=std, generator=self.generator, lazy=True)
+        self.watch.record(metrics, self.env_step)
+        if not read:
+            return None
+        self.watch.check()
+        return read_back(metrics)
+
+    def _check_updates(self) -> None:
+        """Reads back the NaN/inf watch of the updates since the last read-back (lazy metrics).
+
+        Raises:
+            NonFiniteLossError: Naming the loss and the env step of its update.
+        """
+        try:
+            self.watch.check()
+        except NonFiniteLossError as exc:
+            raise self._stopped(exc) from None
+
+    def _stopped(self, exc: NonFiniteLossError) -> NonFiniteLossError:
+        """The error that stops the run: the loss, the env step of its update, what was kept."""
+        step = self.env_step if exc.env_step is None else exc.env_step
+        found = ("" if step == self.env_step else
+                 f" (found when the updates' metrics were read back at env step {self.env_step})")
+        return NonFiniteLossError(f"{exc} at env step {step}; stopped without overwriting the "
+                                  f"last good checkpoint in {self.out}{found}", env_step=step)
 
     def eval_seed(self, i: int) -> int:
         """The env seed of episode ``i`` of the next evaluation.
@@ -323,6 +392,7 @@ class Trainer:
         return returns
 
     def _evaluate_and_save(self, writer: Any, wall: float) -> None:
+        self._check_updates()  # never evaluate or keep weights a NaN loss has stepped
         self._evaluating = True
         try:
             self.last_eval = self.evaluate()
@@ -345,6 +415,7 @@ class Trainer:
     # ------------------------------------------------------------------------ save / resume
     def _save(self) -> None:
         """Resume state first, then the library checkpoint; both atomic."""
+        self._check_updates()
         tensors: dict[str, torch.Tensor] = {}
         meta: dict[str, Any] = {"config": self.cfg.to_dict(), "optimizers": {}}
         for name, module in self.agent.modules().items():
@@ -355,6 +426,8 @@ class Trainer:
             meta["optimizers"][name] = m
         tensors.update({f"buffer.{k}": v for k, v in self.buffer.state_dict().items()})
         tensors["rng.generator"] = self.generator.get_state()
+        if self.sample_generator is not self.generator:
+            tensors["rng.sample_generator"] = self.sample_generator.get_state()
         tensors["rng.torch"] = torch.get_rng_state()
         meta["np_random"] = self.np_random.bit_generator.state
         meta["counters"] = {"env_step": self.env_step, "agent_step": self.agent_step,
@@ -366,6 +439,7 @@ class Trainer:
 
     def _save_checkpoint(self) -> None:
         """The library checkpoint (world model, plus actor and critic in DDPG mode)."""
+        self._check_updates()
         extra = {}
         if self.agent.policy:
             for name in ("actor", "critic"):
@@ -402,6 +476,8 @@ class Trainer:
         self.buffer.load_state_dict({k[len("buffer."):]: v for k, v in tensors.items()
                                      if k.startswith("buffer.")})
         self.generator.set_state(tensors["rng.generator"])
+        if self.sample_generator is not self.generator and "rng.sample_generator" in tensors:
+            self.sample_generator.set_state(tensors["rng.sample_generator"])
         torch.set_rng_state(tensors["rng.torch"])
         self.np_random.bit_generator.state = meta["np_random"]
         counters = meta["counters"]
