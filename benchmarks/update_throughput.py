@@ -4,7 +4,13 @@ paper's sizes, beside its FLOP count and the fp32 matmul rate measured in the sa
     python benchmarks/update_throughput.py --obs-dim 5 --act-dim 1
     python benchmarks/update_throughput.py --obs-dim 223 --act-dim 38 --bf16
 
-The last line printed is ``updates/s X``.
+Each timed update is the pipeline's: a replay batch sampled on the host, moved to the device
+(``--device auto``: CUDA when present) in one copy per tensor, the update, and, on CUDA, its
+metrics left on the device (read back once per 50 updates, as the pipeline logs). With neither
+``--fp32`` nor ``--bf16`` it measures the pipeline's default precision (fp32); either flag forces
+one. It prints the CPU's model and the flags that decide bf16 speed (avx2, avx512f, avx512_bf16,
+amx_bf16), and the precision used. On CUDA each timed update ends with a synchronisation, so
+its time is the GPU's. The last line printed is ``updates/s X``.
 """
 
 from __future__ import annotations
@@ -15,19 +21,35 @@ import time
 import numpy as np
 import torch
 from op_profile import breakdown
-from provenance import describe
+from provenance import cpu_model, describe
 
+from latentwrap.device import resolve_device
 from pretrain.agent import Agent
 from pretrain.buffer import ReplayBuffer
+from pretrain.config import Config
+from pretrain.metrics import LazyMetrics, lazy_by_default
+from pretrain.precision import CPU_FLAGS_OF_INTEREST, bf16_warning, cpu_flags, native_bf16
+
+#: updates between two read-backs of the pipeline's lazy metrics (100 agent steps / 2)
+READ_BACK_EVERY = 50
 
 
-def matmul_gflops(n: int = 2048, repeats: int = 10) -> float:
-    """fp32 GFLOP/s of an ``n x n`` matrix product."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def synchronize(device: torch.device) -> None:
+    """Waits for the device's queued work (CUDA); nothing elsewhere."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 10, device: torch.device | None = None) -> float:
+    """fp32 GFLOP/s of an ``n x n`` matrix product on ``device`` (the CPU by default)."""
+    device = device or torch.device("cpu")
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
     torch.mm(a, b)
+    synchronize(device)
     start = time.perf_counter()
     for _ in range(repeats):
         torch.mm(a, b)
+    synchronize(device)
     return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
 
 
@@ -49,8 +71,17 @@ def update_flops(obs_dim: int, act_dim: int, latent: int, hidden: int, batch: in
     return float(flops)
 
 
+def flags_report(device: torch.device) -> str:
+    """The CPU flags that decide bf16 speed, and whether ``device`` runs bf16 natively."""
+    flags = cpu_flags()
+    have = ", ".join(f"{f} {'yes' if f in flags else 'no'}" for f in CPU_FLAGS_OF_INTEREST)
+    native = "yes" if native_bf16(device) else "no"
+    return f"cpu flags: {have}; native bf16 on {device}: {native}"
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--obs-dim", type=int, default=5)
     p.add_argument("--act-dim", type=int, default=1)
     p.add_argument("--latent-dim", type=int, default=50)
@@ -58,14 +89,26 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--horizon", type=int, default=5)
     p.add_argument("--updates", type=int, default=40)
-    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, ...")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--matmul-size", type=int, default=2048,
+                   help="n of the n x n product whose rate gives the floor")
+    precision = p.add_mutually_exclusive_group()
+    precision.add_argument("--bf16", action="store_true", help="force bf16 autocast")
+    precision.add_argument("--fp32", action="store_true", help="force float32")
     p.add_argument("--profile", action="store_true",
                    help="also print where an update's time goes (torch profiler)")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    bf16 = True if args.bf16 else False if args.fp32 else Config().bf16
+    forced = " (forced)" if args.bf16 or args.fp32 else " (the pipeline's default)"
+    lazy = lazy_by_default(device)
 
     torch.manual_seed(0)
     agent = Agent((args.obs_dim,), args.act_dim, latent_dim=args.latent_dim,
-                  hidden_dim=args.hidden, horizon=args.horizon, bf16=args.bf16)
+                  hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, device=device)
     buffer = ReplayBuffer((args.obs_dim,), args.act_dim, horizon=args.horizon, capacity=20_000)
     rng = np.random.default_rng(0)
     for _ in range(20):  # 20 episodes of 500 steps
@@ -73,29 +116,49 @@ def main() -> None:
         for t in range(500):
             buffer.add(rng.uniform(-1, 1, args.act_dim), float(rng.random()),
                        rng.standard_normal(args.obs_dim), False, t == 499)
-    gen = torch.Generator().manual_seed(0)
+    sample_gen = torch.Generator().manual_seed(0)
+    noise_gen = sample_gen if device.type == "cpu" else torch.Generator(device).manual_seed(0)
+    watch = LazyMetrics()
+
+    def update() -> None:
+        batch = buffer.sample(args.batch, sample_gen).to(device)
+        metrics = agent.update(batch, std=0.5, generator=noise_gen, lazy=lazy)
+        if lazy:
+            watch.record(metrics, 0)
+            if watch.pending >= READ_BACK_EVERY:
+                watch.check()
+
     for _ in range(5):
-        agent.update(buffer.sample(args.batch, gen), std=0.5, generator=gen)
+        update()
+    synchronize(device)
     times = []
     for _ in range(args.updates):
         start = time.perf_counter()
-        agent.update(buffer.sample(args.batch, gen), std=0.5, generator=gen)
+        update()
+        synchronize(device)
         times.append(time.perf_counter() - start)
-    rate = matmul_gflops()
+    watch.check()
+    rate = matmul_gflops(args.matmul_size, device=device)
     flops = update_flops(args.obs_dim, args.act_dim, args.latent_dim, args.hidden, args.batch,
                          args.horizon)
     median = float(np.median(times))
     print(describe())
+    print(f"cpu {cpu_model()}")
+    print(flags_report(device))
+    print(f"precision {Config(bf16=bf16).precision}{forced} on {device}"
+          f"{', metrics read back every 50 updates' if lazy else ''}")
+    warning = bf16_warning(bf16, device)
+    if warning:
+        print(f"warning: {warning}")
     print(f"shape obs {args.obs_dim} act {args.act_dim} latent {args.latent_dim} hidden "
-          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {args.bf16}")
-    print(f"fp32 matmul GFLOP/s {rate:.0f}")
+          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {bf16}")
+    print(f"fp32 matmul GFLOP/s {rate:.0f} ({device})")
     print(f"update GFLOP {flops / 1e9:.1f}  (fp32 floor {flops / 1e9 / rate * 1e3:.0f} ms, "
           f"{rate * 1e9 / flops:.1f} updates/s)")
     print(f"update ms median {median * 1e3:.1f}  p10 {np.percentile(times, 10) * 1e3:.1f}  "
           f"p90 {np.percentile(times, 90) * 1e3:.1f}")
     if args.profile:
-        print(breakdown(lambda: agent.update(buffer.sample(args.batch, gen), std=0.5,
-                                             generator=gen), 5))
+        print(breakdown(update, 5))
     print(f"updates/s {1 / median:.2f}")
 
 

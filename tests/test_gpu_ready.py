@@ -403,3 +403,16 @@ def test_update_throughput_reports_the_precision_and_the_cpu_flags(flag: str) ->
     flags_line = next(line for line in lines if line.startswith("cpu flags"))
     for name in ("avx2", "avx512f", "avx512_bf16", "amx_bf16"):
         assert name in flags_line
+
+
+def test_env_throughput_runs_on_the_device_it_finds() -> None:
+    cmd = [sys.executable, "benchmarks/env_throughput.py", "--env", "Pendulum-v1", "--short",
+           "10", "--long", "20", "--threads", "1"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout
+    lines = out.strip().splitlines()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    assert any(line.startswith(f"device {device}, precision fp32 (the pipeline's default)")
+               for line in lines), out
+    assert lines[-1].startswith("env steps/s ")
+    float(lines[-1].split()[-1])
