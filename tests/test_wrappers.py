@@ -406,3 +406,22 @@ def test_fast_path_elu_alpha_and_caller_arrays_untouched(tmp_path: Path) -> None
         assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
         np.testing.assert_array_equal(obs, before)
     assert enc._numpy_layers is not None
+
+
+def test_fast_path_sees_replaced_parameters_and_memory(tmp_path: Path) -> None:
+    file, _ = save_for_env(tmp_path / "swap", FakeEnv(spaces.Box(-1, 1, (3,))))
+    ckpt = load_checkpoint(file)
+    enc = LatentEncoder(ckpt, device="cpu")
+    obs = np.array([0.3, -0.2, 0.9], dtype=np.float32)
+    assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+    first = ckpt.model.encoder[0]
+    # a new Parameter object in the layer
+    first.weight = torch.nn.Parameter(torch.randn_like(first.weight))
+    assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+    # the same Parameter, its data moved to new memory (as Module.to(...) may do)
+    first.bias.data = torch.randn_like(first.bias)
+    assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+    # a layer that numpy cannot run: the torch path takes over
+    ckpt.model.encoder[1] = torch.nn.Tanh()
+    assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+    assert enc._numpy_layers is None
