@@ -192,6 +192,8 @@ def _parser() -> argparse.ArgumentParser:
                            help="bfloat16 autocast for the updates (sets bf16=true)")
     precision.add_argument("--fp32", action="store_true",
                            help="float32 updates, the default (sets bf16=false)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the update's losses (sets compile=true)")
     p.add_argument("--pixels", action="store_true",
                    help="learn from rendered frames (set image_size, frame_stack, camera_id, "
                         "inverse_dynamics with --set)")
@@ -235,6 +237,7 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
               "eval_every": args.eval_every,
               "eval_episodes": args.eval_episodes,
               "bf16": True if args.bf16 else (False if args.fp32 else None),
+              "compile": True if args.compile else None,
               "pixels": True if args.pixels else None}
     values.update({k: v for k, v in direct.items() if v is not None})
     return Config(**values), args.resume, not args.no_progress

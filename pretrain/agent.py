@@ -11,6 +11,11 @@ keeps the flags on the device). Each ``float()`` of a CUDA tensor waits for the 
 eager update stalls the kernel queue at each of its checks. (Capturing the update in a CUDA
 graph would go further; it is not done.)
 
+With ``compile=True`` each stage's loss (and the latents the policy stages see) runs through
+``torch.compile``, backward included (:mod:`pretrain.compiled`); the random draws, the gradient
+clip and the optimiser steps stay eager, so both ways give the same numbers up to float
+rounding.
+
 Example:
     >>> import torch
     >>> from pretrain.agent import Agent
@@ -31,6 +36,7 @@ from torch import nn
 
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.policy import Actor, Critic
+from pretrain.compiled import CompiledLosses
 
 __all__ = ["Actor", "Critic", "Agent", "Metrics", "NonFiniteLossError", "linear_schedule",
            "model_optimizer", "straight_through_clamp"]
@@ -128,6 +134,8 @@ class Agent:
         policy: Train actor and critic (``False`` in TCRL-dynamics mode).
         augment: Optional function applied to observation batches (pixels: random shift).
         bf16: bfloat16 autocast for the forward passes.
+        compile: Run the stages' losses through ``torch.compile`` (see :mod:`pretrain.compiled`;
+            eager, with a warning, where compilation fails).
         device: Torch device.
     """
 
@@ -153,9 +161,11 @@ class Agent:
         policy: bool = True,
         augment: Any = None,
         bf16: bool = False,
+        compile: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         self.device = torch.device(device)
+        self.action_dim = action_dim
         self.model = WorldModel(
             obs_shape, action_dim, latent_dim=latent_dim, hidden_dims=(hidden_dim, hidden_dim),
             inverse_dynamics=inverse_dynamics,
@@ -181,6 +191,12 @@ class Agent:
         self.std_clip = std_clip
         self.augment = augment
         self.bf16 = bf16
+        losses = {"model": self._model_loss}
+        if policy:
+            losses.update(latents=self._policy_latents, critic=self._critic_loss,
+                          actor=self._actor_loss)
+        #: the stages' loss functions, compiled with ``compile`` (until compilation fails)
+        self.losses = CompiledLosses(losses, enabled=compile, passthrough=(NonFiniteLossError,))
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         if self.bf16:
@@ -239,26 +255,60 @@ class Agent:
             nstep_obs = batch.nstep_obs
             if self.augment is not None:
                 nstep_obs = self.augment(nstep_obs.unsqueeze(0), generator)[0]
-            with torch.no_grad(), self._autocast():
-                z_both = self.model.encode(torch.cat([obs[0], nstep_obs])).float()
-            z, z_next = z_both.chunk(2)
+            z, z_next = self.losses.run("latents", (obs[0], nstep_obs), lambda out: out)
             metrics.update(self.update_critic(z, z_next, batch, std, generator, lazy=lazy))
             metrics.update(self.update_actor(z, std, generator, lazy=lazy))
             self.soft_update_critic()
         self.model.update_momentum(self.tau)
         return metrics
 
-    def update_model(self, obs: torch.Tensor, batch: Any, *, lazy: bool = False) -> Metrics:
-        """The consistency update of encoder, dynamics and reward (and inverse dynamics)."""
+    # ------------------------------------------------------------- the stages' loss functions
+    # Functions of the modules and of tensors only (the noise is drawn outside), which
+    # ``torch.compile`` can take whole.
+    def _model_loss(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                    mask: torch.Tensor | None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         with self._autocast():
-            loss, parts = consistency_loss(
-                self.model, obs, batch.actions, batch.rewards, mask=batch.mask, rho=self.rho,
+            return consistency_loss(
+                self.model, obs, actions, rewards, mask=mask, rho=self.rho,
                 state_coef=self.state_coef, reward_coef=self.reward_coef, kind=self.loss_kind,
             )
-        if not lazy:
-            _check_finite(loss, "loss/consistency")
-        self.model_optim.zero_grad(set_to_none=True)
-        (loss / self.horizon).backward()  # the authors scale the gradient by 1/H
+
+    def _policy_latents(self, obs: torch.Tensor, nstep_obs: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad(), self._autocast():
+            z_both = self.model.encode(torch.cat([obs, nstep_obs])).float()
+        return z_both.chunk(2)
+
+    def _critic_loss(self, z: torch.Tensor, z_next: torch.Tensor, action: torch.Tensor,
+                     nstep_reward: torch.Tensor, nstep_discount: torch.Tensor,
+                     noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad(), self._autocast():
+            a_next = self._smooth(self.actor(z_next), noise)
+            q1_t, q2_t = self.critic_target(z_next, a_next)
+            target = nstep_reward + nstep_discount * torch.min(q1_t, q2_t).float()
+        with self._autocast():
+            q1, q2 = self.critic(z, action)
+            loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
+        return loss, q1.detach().float().mean()
+
+    def _actor_loss(self, z: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        with self._autocast():
+            q1, q2 = self.critic(z, self._smooth(self.actor(z), noise, straight_through=True))
+            return -torch.min(q1, q2).float().mean()
+
+    # ----------------------------------------------------------------------------- the stages
+    def update_model(self, obs: torch.Tensor, batch: Any, *, lazy: bool = False) -> Metrics:
+        """The consistency update of encoder, dynamics and reward (and inverse dynamics)."""
+        def backward(out: tuple[torch.Tensor, dict[str, torch.Tensor]]
+                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+            if not lazy:
+                _check_finite(out[0], "loss/consistency")
+            self.model_optim.zero_grad(set_to_none=True)
+            (out[0] / self.horizon).backward()  # the authors scale the gradient by 1/H
+            return out
+
+        loss, parts = self.losses.run(
+            "model", (obs, batch.actions, batch.rewards, batch.mask), backward)
         grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
         self.model_optim.step()
         out = {"loss/consistency": loss, "loss/model_grad_norm": grad_norm}
@@ -270,8 +320,17 @@ class Agent:
         """``pi(z)`` plus Gaussian noise of ``std`` clipped at ``std_clip``, clamped to
         ``[-1, 1]``; ``straight_through`` clamps with :func:`straight_through_clamp`, so samples
         pushed past the bound keep their gradient (the actor loss)."""
-        mean = self.actor(z)
-        noise = (torch.randn(mean.shape, generator=generator, device=mean.device) * std)
+        return self._smooth(self.actor(z), self._noise(z, std, generator),
+                            straight_through=straight_through)
+
+    def _noise(self, z: torch.Tensor, std: float, generator: torch.Generator | None
+               ) -> torch.Tensor:
+        """Gaussian noise of ``std``, one draw per action of a latent batch ``z``."""
+        shape = (*z.shape[:-1], self.action_dim)
+        return torch.randn(shape, generator=generator, device=z.device) * std
+
+    def _smooth(self, mean: torch.Tensor, noise: torch.Tensor, *,
+                straight_through: bool = False) -> torch.Tensor:
         sample = mean + noise.clamp(-self.std_clip, self.std_clip)
         return straight_through_clamp(sample) if straight_through else sample.clamp(-1.0, 1.0)
 
@@ -279,19 +338,19 @@ class Agent:
                       generator: torch.Generator | None, *, lazy: bool = False) -> Metrics:
         """Twin-Q regression on the n-step target ``R + gamma^k min Q_tar(z', pi(z') + eps)``."""
         z, z_next = z.detach(), z_next.detach()  # the critic never trains the encoder
-        with torch.no_grad(), self._autocast():
-            a_next = self._smoothed(z_next, std, generator)
-            q1_t, q2_t = self.critic_target(z_next, a_next)
-            target = batch.nstep_reward + batch.nstep_discount * torch.min(q1_t, q2_t).float()
-        with self._autocast():
-            q1, q2 = self.critic(z, batch.actions[0])
-            loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
-        if not lazy:
-            _check_finite(loss, "loss/critic")
-        self.critic_optim.zero_grad(set_to_none=True)
-        loss.backward()
+        noise = self._noise(z_next, std, generator)
+
+        def backward(out: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+            if not lazy:
+                _check_finite(out[0], "loss/critic")
+            self.critic_optim.zero_grad(set_to_none=True)
+            out[0].backward()
+            return out
+
+        loss, q = self.losses.run("critic", (z, z_next, batch.actions[0], batch.nstep_reward,
+                                             batch.nstep_discount, noise), backward)
         self.critic_optim.step()
-        return _metrics({"loss/critic": loss, "train/q": q1.detach().float().mean()}, lazy)
+        return _metrics({"loss/critic": loss, "train/q": q}, lazy)
 
     def update_actor(self, z: torch.Tensor, std: float, generator: torch.Generator | None, *,
                      lazy: bool = False) -> Metrics:
@@ -300,15 +359,18 @@ class Agent:
         The smoothed action is clamped to ``[-1, 1]`` straight-through: a sample past the bound
         still passes the critic's gradient to the actor."""
         z = z.detach()  # the actor never trains the encoder
-        self.critic.requires_grad_(False)
-        try:
-            with self._autocast():
-                q1, q2 = self.critic(z, self._smoothed(z, std, generator, straight_through=True))
-                loss = -torch.min(q1, q2).float().mean()
+        noise = self._noise(z, std, generator)
+
+        def backward(loss: torch.Tensor) -> torch.Tensor:
             if not lazy:
                 _check_finite(loss, "loss/actor")
             self.actor_optim.zero_grad(set_to_none=True)
             loss.backward()
+            return loss
+
+        self.critic.requires_grad_(False)
+        try:
+            loss = self.losses.run("actor", (z, noise), backward)
             self.actor_optim.step()
         finally:
             self.critic.requires_grad_(True)

@@ -146,6 +146,14 @@ class Config:
     """The updates' precision: ``True`` runs their matrix products in bfloat16 autocast
     (``--bf16``), ``False`` in float32 (the default, ``--fp32``). The run prints it at start, with
     a warning where the hardware has no native bf16."""
+    compile: bool = False
+    """Run the update's loss computations (the consistency loss over the H-step rollout, the
+    critic loss, the actor loss), backward included, through ``torch.compile`` (inductor: fused
+    vectorised C++ on the CPU, Triton on CUDA); the optimiser steps stay eager. Same numbers as
+    the eager update up to float rounding. Compilation takes tens of seconds at the first
+    update (less with inductor's on-disk cache warm); where it fails (no C++ compiler, an
+    unsupported op) the run prints a warning naming the cause and goes on eagerly (``--compile``).
+    """
     lazy_metrics: bool | None = None
     """Keep each update's metrics on the device and read them back only for the logged update
     (one per 100 agent steps), checking then for a NaN/inf loss in any update since (named with
