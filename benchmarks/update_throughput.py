@@ -10,7 +10,11 @@ metrics left on the device (read back once per 50 updates, as the pipeline logs)
 ``--fp32`` nor ``--bf16`` it measures the pipeline's default precision (fp32); either flag forces
 one. It prints the CPU's model and the flags that decide bf16 speed (avx2, avx512f, avx512_bf16,
 amx_bf16), and the precision used. On CUDA each timed update ends with a synchronisation, so
-its time is the GPU's. The last line printed is ``updates/s X``.
+its time is the GPU's. With ``--compile`` the update's losses run through ``torch.compile``
+(``Config.compile``); the first update, which compiles them, is timed apart (``compile s``, the
+first update's time less a steady update's), and the steady updates/s come after the warm-up as
+without it. Inductor caches compiled kernels on disk (``TORCHINDUCTOR_CACHE_DIR``), so a second
+run of the same shapes compiles faster. The last line printed is ``updates/s X``.
 """
 
 from __future__ import annotations
@@ -96,6 +100,8 @@ def main() -> None:
     precision = p.add_mutually_exclusive_group()
     precision.add_argument("--bf16", action="store_true", help="force bf16 autocast")
     precision.add_argument("--fp32", action="store_true", help="force float32")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the update's losses (Config.compile)")
     p.add_argument("--profile", action="store_true",
                    help="also print where an update's time goes (torch profiler)")
     args = p.parse_args()
@@ -108,7 +114,8 @@ def main() -> None:
 
     torch.manual_seed(0)
     agent = Agent((args.obs_dim,), args.act_dim, latent_dim=args.latent_dim,
-                  hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, device=device)
+                  hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, compile=args.compile,
+                  device=device)
     buffer = ReplayBuffer((args.obs_dim,), args.act_dim, horizon=args.horizon, capacity=20_000)
     rng = np.random.default_rng(0)
     for _ in range(20):  # 20 episodes of 500 steps
@@ -128,7 +135,11 @@ def main() -> None:
             if watch.pending >= READ_BACK_EVERY:
                 watch.check()
 
-    for _ in range(5):
+    start = time.perf_counter()
+    update()  # with --compile: compiles forward and backward of every stage
+    synchronize(device)
+    first = time.perf_counter() - start
+    for _ in range(4):
         update()
     synchronize(device)
     times = []
@@ -151,10 +162,14 @@ def main() -> None:
     if warning:
         print(f"warning: {warning}")
     print(f"shape obs {args.obs_dim} act {args.act_dim} latent {args.latent_dim} hidden "
-          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {bf16}")
+          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {bf16} compile {args.compile}")
     print(f"fp32 matmul GFLOP/s {rate:.0f} ({device})")
     print(f"update GFLOP {flops / 1e9:.1f}  (fp32 floor {flops / 1e9 / rate * 1e3:.0f} ms, "
           f"{rate * 1e9 / flops:.1f} updates/s)")
+    if args.compile:
+        state = ("compiled" if agent.losses.active
+                 else f"fell back to eager: {agent.losses.failure}")
+        print(f"compile {state}; first update s {first:.1f}, compile s {first - median:.1f}")
     print(f"update ms median {median * 1e3:.1f}  p10 {np.percentile(times, 10) * 1e3:.1f}  "
           f"p90 {np.percentile(times, 90) * 1e3:.1f}")
     if args.profile:

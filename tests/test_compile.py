@@ -4,8 +4,12 @@ fails at compile time, at the first call, or in the backward pass."""
 
 from __future__ import annotations
 
+import re
+import runpy
+import sys
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -199,3 +203,20 @@ def test_compile_is_off_by_default_and_on_with_the_flag() -> None:
     assert parse_args(["--compile"])[0].compile is True
     assert parse_args(["--set", "compile=true"])[0].compile is True
     assert not make_agent().losses.active
+
+
+# ------------------------------------------------------------------------------ benchmark
+def test_update_throughput_times_the_compiling_update_apart(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.setattr(torch, "compile", fake_compile(lambda fn: fn))
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    monkeypatch.setattr(sys, "argv", [
+        "update_throughput.py", "--obs-dim", "4", "--act-dim", "2", "--latent-dim", "4",
+        "--hidden", "8", "--batch", "4", "--updates", "2", "--matmul-size", "64", "--compile"])
+    runpy.run_path(str(root / "benchmarks" / "update_throughput.py"), run_name="__main__")
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert any(line.endswith("compile True") for line in lines if line.startswith("shape "))
+    line = next(line for line in lines if line.startswith("compile "))
+    assert re.fullmatch(r"compile compiled; first update s \d+\.\d, compile s -?\d+\.\d", line)
+    assert lines[-1].startswith("updates/s ") and float(lines[-1].split()[1]) > 0
