@@ -295,9 +295,9 @@ def _import_ray() -> Any:
 
 
 def _logs_dir(context: Any, address: str | None) -> str:
-    session = getattr(context, "address_info", {}).get("session_dir") if context else None
-    if session and not (address or "").startswith("ray://"):
-        return str(Path(session) / "logs")
+    ray_dir = getattr(context, "address_info", {}).get("session_dir") if context else None
+    if ray_dir and not (address or "").startswith("ray://"):
+        return str(Path(ray_dir) / "logs")
     return "/tmp/ray/session_latest/logs on each node of the cluster"
 
 
