@@ -257,12 +257,8 @@ def _train(argv: list[str], status_file: str, attempt: int, threads: int) -> dic
     import torch
 
     torch.set_num_threads(threads)
-    try:
-        import shimmy
-
-        gym.register_envs(shimmy)  # the dm_control/ ids
-    except ImportError:  # DMC ids then fail with gymnasium's NameNotFound
-        pass
+    # No shimmy import here: it would load dm_control's renderer before the pipeline picks the GL
+    # backend; make_env registers the dm_control/ ids after that choice.
     from pretrain.__main__ import parse_args as pipeline_args
     from pretrain.agent import NonFiniteLossError
     from pretrain.trainer import EPISODES_FILE, EVAL_FILE, LOSSES_FILE, RESUME_FILE, Trainer
