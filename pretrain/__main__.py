@@ -224,6 +224,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
         saved = out / "config.json"
         if saved.is_file():
             values.update(json.loads(saved.read_text()))
+            # a run begun before evaluations took new starts keeps its fixed ones
+            values.setdefault("eval_fixed_starts", True)
     fields = {f.name: f for f in dataclasses.fields(Config)}
     for item in args.set:
         try:

@@ -298,3 +298,17 @@ def test_sigkill_keeps_the_last_checkpoint_and_resume_continues(tmp_path: Path) 
     assert counters["env_step"] in evaluated and counters["env_step"] >= 200
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     continue_run(tmp_path, counters["env_step"] + 100)
+
+
+def test_resuming_a_run_from_before_new_evaluation_starts_keeps_its_fixed_starts(tmp_path):
+    old = Config(env="Pendulum-v1", out=str(tmp_path / "old")).to_dict()
+    del old["eval_fixed_starts"]  # a config.json written before the option existed
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "config.json").write_text(json.dumps(old))
+    cfg, resume, _ = parse_args(["--resume", "--out", str(tmp_path / "old")])
+    assert resume and cfg.eval_fixed_starts is True
+    new = Config(env="Pendulum-v1", out=str(tmp_path / "new")).to_dict()
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "config.json").write_text(json.dumps(new))
+    cfg, _, _ = parse_args(["--resume", "--out", str(tmp_path / "new")])
+    assert cfg.eval_fixed_starts is False
