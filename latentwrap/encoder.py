@@ -160,14 +160,13 @@ class LatentEncoder:
 
     def _views_current(self) -> bool:
         """Whether the encoder still has the layers the plan was made from, and every cached
-        numpy view still shares its parameter's memory (no plan: the torch path, always right)."""
-        if self._numpy_layers is None:
-            return True
-        layers = tuple(self._numpy_module)
-        if len(layers) != len(self._numpy_children) or any(
-                a is not b for a, b in zip(layers, self._numpy_children, strict=True)):
-            return False
-        for step in self._numpy_layers:
+        numpy view still shares its parameter's memory."""
+        if isinstance(self._numpy_module, nn.Sequential):
+            layers = tuple(self._numpy_module)
+            if len(layers) != len(self._numpy_children) or any(
+                    a is not b for a, b in zip(layers, self._numpy_children, strict=True)):
+                return False
+        for step in self._numpy_layers or ():
             if not isinstance(step, float) and not step.current():
                 return False
         return True

@@ -422,6 +422,10 @@ def test_fast_path_sees_replaced_parameters_and_memory(tmp_path: Path) -> None:
     first.bias.data = torch.randn_like(first.bias)
     assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
     # a layer that numpy cannot run: the torch path takes over
+    elu = ckpt.model.encoder[1]
     ckpt.model.encoder[1] = torch.nn.Tanh()
     assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
     assert enc._numpy_layers is None
+    ckpt.model.encoder[1] = elu  # and back: the numpy path again
+    assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
+    assert enc._numpy_layers is not None
