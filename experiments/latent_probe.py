@@ -32,8 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # p
 from provenance import cpu_model, git_revision
 
 from latentwrap import WorldModel, load_checkpoint, make_env_from_checkpoint
+from latentwrap.encoder import LatentEncoder
 from latentwrap.policy import load_policy
-from latentwrap.wrappers import LatentEncoder
 
 
 def dmc_state(env) -> np.ndarray:

@@ -315,14 +315,6 @@ class Agent:
         out.update({f"loss/{k}": v for k, v in parts.items()})
         return _metrics(out, lazy)
 
-    def _smoothed(self, z: torch.Tensor, std: float, generator: torch.Generator | None, *,
-                  straight_through: bool = False) -> torch.Tensor:
-        """``pi(z)`` plus Gaussian noise of ``std`` clipped at ``std_clip``, clamped to
-        ``[-1, 1]``; ``straight_through`` clamps with :func:`straight_through_clamp`, so samples
-        pushed past the bound keep their gradient (the actor loss)."""
-        return self._smooth(self.actor(z), self._noise(z, std, generator),
-                            straight_through=straight_through)
-
     def _noise(self, z: torch.Tensor, std: float, generator: torch.Generator | None
                ) -> torch.Tensor:
         """Gaussian noise of ``std``, one draw per action of a latent batch ``z``."""

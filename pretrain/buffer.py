@@ -31,12 +31,13 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+
+from latentwrap.validation import check_int
 
 __all__ = ["Batch", "ReplayBuffer"]
 
@@ -98,15 +99,6 @@ class Batch:
                 t = t.pin_memory()
             moved[name] = t.to(device, non_blocking=True)
         return Batch(**moved)
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not hasattr(value, "__index__"):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} ({value!r})")
-    value = operator.index(value)
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return value
 
 
 def _grow(tensor: torch.Tensor, min_rows: int) -> torch.Tensor:
@@ -181,20 +173,20 @@ class ReplayBuffer:
             raise TypeError(f"gamma must be a float, got {type(gamma).__name__} ({gamma!r})")
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-        frame_stack = _check_int("frame_stack", frame_stack, 1)
+        frame_stack = check_int("frame_stack", frame_stack, minimum=1)
         if frame_stack > 1 and len(obs_shape) == 0:
             raise ValueError(
                 "frame_stack > 1 stacks frames on axis 0, so obs_shape needs at least one "
                 f"dimension, got {tuple(obs_shape)}"
             )
         self.obs_shape: tuple[int, ...] = tuple(obs_shape)
-        self.action_dim = _check_int("action_dim", action_dim, 1)
+        self.action_dim = check_int("action_dim", action_dim, minimum=1)
         self.obs_dtype = obs_dtype
-        self.horizon = _check_int("horizon", horizon, 1)
-        self.n_step = _check_int("n_step", n_step, 1)
+        self.horizon = check_int("horizon", horizon, minimum=1)
+        self.n_step = check_int("n_step", n_step, minimum=1)
         self.gamma = float(gamma)
         self.frame_stack = frame_stack
-        capacity = _check_int("capacity", capacity, 1)
+        capacity = check_int("capacity", capacity, minimum=1)
         self.device = torch.device(device)
 
         dev = self.device
@@ -374,7 +366,7 @@ class ReplayBuffer:
             raise RuntimeError(
                 "cannot sample from an empty ReplayBuffer: add at least one transition first"
             )
-        _check_int("batch_size", batch_size, 1)
+        check_int("batch_size", batch_size, minimum=1)
         draw_device = generator.device if generator is not None else self.device
         start = torch.randint(
             self._num_transitions, (batch_size,), generator=generator, device=draw_device

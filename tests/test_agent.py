@@ -303,12 +303,18 @@ def test_linear_schedule_hard_preset() -> None:
     assert linear_schedule(1.0, 0.2, 0, 1) == pytest.approx(0.2)  # no division by zero
 
 
+def smoothed_action(agent: Agent, z: torch.Tensor, std: float, seed: int) -> torch.Tensor:
+    """The critic target's action: ``pi(z)`` plus clipped noise of ``std``, hard-clamped."""
+    noise = agent._noise(z, std, torch.Generator().manual_seed(seed))
+    return agent._smooth(agent.actor(z), noise)
+
+
 def test_target_policy_noise_is_clipped_at_std_clip() -> None:
     agent = make_agent(std_clip=0.3)
     z = torch.randn(4096, LATENT) * 0.01
     with torch.no_grad():
         mean = agent.actor(z)
-        smoothed = agent._smoothed(z, 100.0, torch.Generator().manual_seed(0))
+        smoothed = smoothed_action(agent, z, 100.0, 0)
     diff = (smoothed - mean).abs()
     assert diff.max() <= 0.3 + 1e-6
     # Where mean +- 0.3 stays inside [-1, 1] nothing else clamps: noise of std 100 reaches
@@ -319,7 +325,7 @@ def test_target_policy_noise_is_clipped_at_std_clip() -> None:
     assert at_clip.float().mean() > 0.99
     # Small std: Gaussian noise of that std, not clipped.
     with torch.no_grad():
-        small = agent._smoothed(z, 0.01, torch.Generator().manual_seed(1)) - mean
+        small = smoothed_action(agent, z, 0.01, 1) - mean
     assert small.std().item() == pytest.approx(0.01, rel=0.1)
     assert small.abs().max() < 0.3
 
@@ -353,7 +359,7 @@ def test_actor_gradient_flows_through_samples_pushed_past_the_bound() -> None:
     bias = agent.actor.head[-1].bias
 
     # The hard clamp (still the critic target's): every sample is past the bound, no gradient.
-    hard = agent._smoothed(z, std, torch.Generator().manual_seed(seed))
+    hard = smoothed_action(agent, z, std, seed)
     assert torch.equal(hard, torch.ones_like(hard))
     (-torch.min(*agent.critic(z, hard)).mean()).backward()
     assert torch.count_nonzero(bias.grad) == 0

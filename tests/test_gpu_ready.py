@@ -56,7 +56,7 @@ def tiny(out: Path, **kwargs: Any) -> Config:
     """Pendulum (200-step episodes, action repeat 1), updates from the first step."""
     values: dict[str, Any] = dict(env="Pendulum-v1", steps=400, seed_episodes=0, batch_size=8,
                                   hidden_dim=16, latent_dim=8, eval_every=200, eval_episodes=1,
-                                  out=str(out))
+                                  out=str(out), device="cpu")
     values.update(kwargs)
     return Config(**values)
 
