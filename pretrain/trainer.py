@@ -483,6 +483,10 @@ class Trainer:
         counters = meta["counters"]
         self.env_step = counters["env_step"]
         self.agent_step = counters["agent_step"]
+        if self.sample_generator is not self.generator and "rng.sample_generator" not in tensors:
+            # a state from before the host sampler had its own stream: go on with a new one
+            # rather than replay the run's first batches
+            self.sample_generator.manual_seed(self.cfg.seed * 1_000_003 + self.agent_step)
         self.episode = counters["episode"]
         self.last_eval = counters["last_eval"]
         # an older state lacks the count (its evaluations reused fixed starts): begin the stream
