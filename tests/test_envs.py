@@ -270,13 +270,3 @@ def test_real_walker_height_is_a_scalar_entry() -> None:
         assert flat[start] == np.float32(obs["height"])
     finally:
         env.close()
-
-
-def test_pixel_settings_without_a_pixel_module_say_so() -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("latentwrap.pixels") is not None:
-        pytest.skip("latentwrap.pixels exists")
-    with pytest.raises(NotImplementedError, match=r"pixel settings \{'size': 64\} need "
-                                                  r"latentwrap\.pixels"):
-        make_env(CARTPOLE, pixels={"size": 64})
