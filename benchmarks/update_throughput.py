@@ -14,7 +14,10 @@ its time is the GPU's. With ``--compile`` the update's losses run through ``torc
 (``Config.compile``); the first update, which compiles them, is timed apart (``compile s``, the
 first update's time less a steady update's), and the steady updates/s come after the warm-up as
 without it. Inductor caches compiled kernels on disk (``TORCHINDUCTOR_CACHE_DIR``), so a second
-run of the same shapes compiles faster. The last line printed is ``updates/s X``.
+run of the same shapes compiles faster. With ``--plain`` the plain form of the update (each
+network head called on its own, see ``WorldModel.fuse_heads``; never compiled) is timed too,
+alternating update by update with this one, and the ratio printed. The last line printed is
+``updates/s X``.
 """
 
 from __future__ import annotations
@@ -75,6 +78,13 @@ def update_flops(obs_dim: int, act_dim: int, latent: int, hidden: int, batch: in
     return float(flops)
 
 
+def plain_form(agent: Agent) -> Agent:
+    """``agent`` with each module's heads run one by one (``fuse_heads = False``)."""
+    for module in (agent.model, *((agent.critic, agent.critic_target) if agent.policy else ())):
+        module.fuse_heads = False
+    return agent
+
+
 def flags_report(device: torch.device) -> str:
     """The CPU flags that decide bf16 speed, and whether ``device`` runs bf16 natively."""
     flags = cpu_flags()
@@ -102,6 +112,9 @@ def main() -> None:
     precision.add_argument("--fp32", action="store_true", help="force float32")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the update's losses (Config.compile)")
+    p.add_argument("--plain", action="store_true",
+                   help="also time the plain form (no fused heads, not compiled, same precision) "
+                        "interleaved with this one, and print the ratio")
     p.add_argument("--profile", action="store_true",
                    help="also print where an update's time goes (torch profiler)")
     args = p.parse_args()
@@ -112,10 +125,14 @@ def main() -> None:
     forced = " (forced)" if args.bf16 or args.fp32 else " (the pipeline's default)"
     lazy = lazy_by_default(device)
 
-    torch.manual_seed(0)
-    agent = Agent((args.obs_dim,), args.act_dim, latent_dim=args.latent_dim,
-                  hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, compile=args.compile,
-                  device=device)
+    def make_agent(compile: bool) -> Agent:
+        torch.manual_seed(0)
+        return Agent((args.obs_dim,), args.act_dim, latent_dim=args.latent_dim,
+                     hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, compile=compile,
+                     device=device)
+
+    agent = make_agent(args.compile)
+    plain = plain_form(make_agent(False)) if args.plain else None
     buffer = ReplayBuffer((args.obs_dim,), args.act_dim, horizon=args.horizon, capacity=20_000)
     rng = np.random.default_rng(0)
     for _ in range(20):  # 20 episodes of 500 steps
@@ -127,7 +144,7 @@ def main() -> None:
     noise_gen = sample_gen if device.type == "cpu" else torch.Generator(device).manual_seed(0)
     watch = LazyMetrics()
 
-    def update() -> None:
+    def update(agent: Agent = agent) -> None:
         batch = buffer.sample(args.batch, sample_gen).to(device)
         metrics = agent.update(batch, std=0.5, generator=noise_gen, lazy=lazy)
         if lazy:
@@ -141,13 +158,18 @@ def main() -> None:
     first = time.perf_counter() - start
     for _ in range(4):
         update()
+        if plain is not None:
+            update(plain)
     synchronize(device)
-    times = []
+    times, plain_times = [], []
     for _ in range(args.updates):
-        start = time.perf_counter()
-        update()
-        synchronize(device)
-        times.append(time.perf_counter() - start)
+        for who, out in ((agent, times), (plain, plain_times)):
+            if who is None:
+                continue
+            start = time.perf_counter()
+            update(who)
+            synchronize(device)
+            out.append(time.perf_counter() - start)
     watch.check()
     rate = matmul_gflops(args.matmul_size, device=device)
     flops = update_flops(args.obs_dim, args.act_dim, args.latent_dim, args.hidden, args.batch,
@@ -172,6 +194,10 @@ def main() -> None:
         print(f"compile {state}; first update s {first:.1f}, compile s {first - median:.1f}")
     print(f"update ms median {median * 1e3:.1f}  p10 {np.percentile(times, 10) * 1e3:.1f}  "
           f"p90 {np.percentile(times, 90) * 1e3:.1f}")
+    if plain_times:
+        plain_median = float(np.median(plain_times))
+        print(f"plain form updates/s {1 / plain_median:.2f} (ms median {plain_median * 1e3:.1f}); "
+              f"this path {plain_median / median:.2f}x")
     if args.profile:
         print(breakdown(update, 5))
     print(f"updates/s {1 / median:.2f}")

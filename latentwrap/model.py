@@ -25,7 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["WorldModel", "mlp", "orthogonal_init_", "consistency_loss", "PixelEncoder"]
+__all__ = ["WorldModel", "mlp", "orthogonal_init_", "consistency_loss", "PixelEncoder",
+           "shared_input_mlps"]
 
 
 def mlp(
@@ -63,6 +64,43 @@ def mlp(
     net = nn.Sequential(*layers)
     net.apply(orthogonal_init_)
     return net
+
+
+def shared_input_mlps(x: torch.Tensor, nets: Sequence[nn.Sequential]) -> list[torch.Tensor]:
+    """Several ``mlp``-built nets applied to the same input, their first layers as one product.
+
+    The first ``Linear`` of every net reads ``x``, so their weights are stacked and applied in
+    one matrix product (one wide product runs faster than several skinny ones), followed by one
+    activation call when every net has the same activation next; each net's remaining layers
+    then run on its slice of the result. The parameters stay those of the nets, so state dicts
+    and gradients are the same as calling each net on ``x``, and so are the outputs, to float
+    rounding.
+
+    Args:
+        x: The shared input ``(..., in_dim)``.
+        nets: Nets starting with a ``Linear`` of ``in_dim`` inputs, e.g. from :func:`mlp`.
+
+    Returns:
+        ``[net(x) for net in nets]``, computed as above.
+
+    Example:
+        >>> nets = [mlp(3, (8,), 2), mlp(3, (8,), 1)]
+        >>> x = torch.randn(4, 3)
+        >>> fused = shared_input_mlps(x, nets)
+        >>> all(torch.allclose(f, net(x), atol=1e-6) for f, net in zip(fused, nets))
+        True
+    """
+    firsts = [net[0] for net in nets]
+    if len(nets) < 2 or not all(type(f) is nn.Linear and f.bias is not None for f in firsts):
+        return [net(x) for net in nets]
+    h = F.linear(x, torch.cat([f.weight for f in firsts]), torch.cat([f.bias for f in firsts]))
+    rest = [net[1:] for net in nets]
+    acts = [r[0] if len(r) else None for r in rest]
+    if all(type(a) is nn.ELU and a.alpha == acts[0].alpha for a in acts):
+        h = acts[0](h)  # one activation over the stacked outputs
+        rest = [r[1:] for r in rest]
+    parts = h.split([f.out_features for f in firsts], dim=-1)
+    return [r(part) if len(r) else part for r, part in zip(rest, parts, strict=True)]
 
 
 def orthogonal_init_(module: nn.Module) -> None:
@@ -213,9 +251,17 @@ class WorldModel(nn.Module):
         """Predicted reward ``r(z, a)``, shape ``z.shape[:-1]``."""
         return self.reward_head(torch.cat([z, a], dim=-1)).squeeze(-1)
 
+    #: Run the first layers of the dynamics and the reward head, which both read ``(z, a)``, as
+    #: one product in :meth:`step` (:func:`shared_input_mlps`); ``False`` calls each net on its
+    #: own (the same numbers to float rounding).
+    fuse_heads: bool = True
+
     def step(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Next latent and reward from one concatenation of ``(z, a)``."""
         za = torch.cat([z, a], dim=-1)
+        if self.fuse_heads:
+            z_next, r = shared_input_mlps(za, (self.dynamics, self.reward_head))
+            return z_next, r.squeeze(-1)
         return self.dynamics(za), self.reward_head(za).squeeze(-1)
 
     def rollout(

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.model import mlp, orthogonal_init_
+from latentwrap.model import mlp, orthogonal_init_, shared_input_mlps
 
 __all__ = ["Actor", "Critic", "load_policy"]
 
@@ -53,10 +53,19 @@ class Critic(nn.Module):
         self.q2 = mlp(hidden_dim, (hidden_dim,), 1)
         self.apply(orthogonal_init_)
 
+    #: Run the first layers of the two Q heads, which read the same trunk output, as one
+    #: product (:func:`latentwrap.model.shared_input_mlps`); ``False`` calls each head on its
+    #: own (the same numbers to float rounding).
+    fuse_heads: bool = True
+
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q1, q2)``, each of shape ``z.shape[:-1]``."""
         h = self.trunk(torch.cat([z, a], dim=-1))
-        return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
+        if self.fuse_heads:
+            q1, q2 = shared_input_mlps(h, (self.q1, self.q2))
+        else:
+            q1, q2 = self.q1(h), self.q2(h)
+        return q1.squeeze(-1), q2.squeeze(-1)
 
 
 def load_policy(ckpt: str | os.PathLike | Checkpoint) -> tuple[Actor, Critic]:
