@@ -14,9 +14,10 @@ its time is the GPU's. With ``--compile`` the update's losses run through ``torc
 (``Config.compile``); the first update, which compiles them, is timed apart (``compile s``, the
 first update's time less a steady update's), and the steady updates/s come after the warm-up as
 without it. Inductor caches compiled kernels on disk (``TORCHINDUCTOR_CACHE_DIR``), so a second
-run of the same shapes compiles faster. With ``--plain`` the plain form of the update (each
-network head called on its own, see ``WorldModel.fuse_heads``; never compiled) is timed too,
-alternating update by update with this one, and the ratio printed. The last line printed is
+run of the same shapes compiles faster. ``--fuse-heads`` runs the first layers of nets that read
+the same input as one product (``Config.fuse_heads``). With ``--plain`` the plain form of the
+update (not compiled, no fused heads, the same precision) is timed too, alternating update by
+update with this one, and the ratio printed. The last line printed is
 ``updates/s X``.
 """
 
@@ -78,13 +79,6 @@ def update_flops(obs_dim: int, act_dim: int, latent: int, hidden: int, batch: in
     return float(flops)
 
 
-def plain_form(agent: Agent) -> Agent:
-    """``agent`` with each module's heads run one by one (``fuse_heads = False``)."""
-    for module in (agent.model, *((agent.critic, agent.critic_target) if agent.policy else ())):
-        module.fuse_heads = False
-    return agent
-
-
 def flags_report(device: torch.device) -> str:
     """The CPU flags that decide bf16 speed, and whether ``device`` runs bf16 natively."""
     flags = cpu_flags()
@@ -112,6 +106,9 @@ def main() -> None:
     precision.add_argument("--fp32", action="store_true", help="force float32")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the update's losses (Config.compile)")
+    p.add_argument("--fuse-heads", action="store_true",
+                   help="one product for the first layers of nets that read the same input "
+                        "(Config.fuse_heads)")
     p.add_argument("--plain", action="store_true",
                    help="also time the plain form (no fused heads, not compiled, same precision) "
                         "interleaved with this one, and print the ratio")
@@ -125,14 +122,14 @@ def main() -> None:
     forced = " (forced)" if args.bf16 or args.fp32 else " (the pipeline's default)"
     lazy = lazy_by_default(device)
 
-    def make_agent(compile: bool) -> Agent:
+    def make_agent(compile: bool, fuse_heads: bool) -> Agent:
         torch.manual_seed(0)
         return Agent((args.obs_dim,), args.act_dim, latent_dim=args.latent_dim,
                      hidden_dim=args.hidden, horizon=args.horizon, bf16=bf16, compile=compile,
-                     device=device)
+                     fuse_heads=fuse_heads, device=device)
 
-    agent = make_agent(args.compile)
-    plain = plain_form(make_agent(False)) if args.plain else None
+    agent = make_agent(args.compile, args.fuse_heads)
+    plain = make_agent(False, False) if args.plain else None
     buffer = ReplayBuffer((args.obs_dim,), args.act_dim, horizon=args.horizon, capacity=20_000)
     rng = np.random.default_rng(0)
     for _ in range(20):  # 20 episodes of 500 steps
@@ -184,7 +181,8 @@ def main() -> None:
     if warning:
         print(f"warning: {warning}")
     print(f"shape obs {args.obs_dim} act {args.act_dim} latent {args.latent_dim} hidden "
-          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {bf16} compile {args.compile}")
+          f"{args.hidden} batch {args.batch} H {args.horizon} bf16 {bf16} compile {args.compile} "
+          f"fuse_heads {args.fuse_heads}")
     print(f"fp32 matmul GFLOP/s {rate:.0f} ({device})")
     print(f"update GFLOP {flops / 1e9:.1f}  (fp32 floor {flops / 1e9 / rate * 1e3:.0f} ms, "
           f"{rate * 1e9 / flops:.1f} updates/s)")

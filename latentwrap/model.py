@@ -252,9 +252,9 @@ class WorldModel(nn.Module):
         return self.reward_head(torch.cat([z, a], dim=-1)).squeeze(-1)
 
     #: Run the first layers of the dynamics and the reward head, which both read ``(z, a)``, as
-    #: one product in :meth:`step` (:func:`shared_input_mlps`); ``False`` calls each net on its
-    #: own (the same numbers to float rounding).
-    fuse_heads: bool = True
+    #: one product in :meth:`step` (:func:`shared_input_mlps`; the same numbers to float
+    #: rounding). Off by default: on a 2-core AVX2 CPU it did not pay (docs/benchmarks.md).
+    fuse_heads: bool = False
 
     def step(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Next latent and reward from one concatenation of ``(z, a)``."""

@@ -54,9 +54,9 @@ class Critic(nn.Module):
         self.apply(orthogonal_init_)
 
     #: Run the first layers of the two Q heads, which read the same trunk output, as one
-    #: product (:func:`latentwrap.model.shared_input_mlps`); ``False`` calls each head on its
-    #: own (the same numbers to float rounding).
-    fuse_heads: bool = True
+    #: product (:func:`latentwrap.model.shared_input_mlps`; the same numbers to float rounding).
+    #: Off by default, like :attr:`latentwrap.model.WorldModel.fuse_heads`.
+    fuse_heads: bool = False
 
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q1, q2)``, each of shape ``z.shape[:-1]``."""

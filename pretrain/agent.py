@@ -136,6 +136,8 @@ class Agent:
         bf16: bfloat16 autocast for the forward passes.
         compile: Run the stages' losses through ``torch.compile`` (see :mod:`pretrain.compiled`;
             eager, with a warning, where compilation fails).
+        fuse_heads: Sets ``fuse_heads`` of the world model and the critics (one product for the
+            first layers of nets that read the same input).
         device: Torch device.
     """
 
@@ -162,6 +164,7 @@ class Agent:
         augment: Any = None,
         bf16: bool = False,
         compile: bool = False,
+        fuse_heads: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         self.device = torch.device(device)
@@ -180,6 +183,8 @@ class Agent:
             self.critic_target.requires_grad_(False)
             self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
             self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=lr)
+        for module in self.modules().values():
+            module.fuse_heads = fuse_heads
         self.grad_clip = grad_clip
         self.horizon = horizon
         self.rho = rho

@@ -154,6 +154,11 @@ class Config:
     update (less with inductor's on-disk cache warm); where it fails (no C++ compiler, an
     unsupported op) the run prints a warning naming the cause and goes on eagerly (``--compile``).
     """
+    fuse_heads: bool = False
+    """Run the first layers of networks that read the same input as one matrix product: the
+    dynamics and the reward head, the two Q heads (``WorldModel.fuse_heads``,
+    ``Critic.fuse_heads``). Same numbers to float rounding; off by default, as it did not pay on
+    the CPUs measured (``python benchmarks/update_throughput.py --fuse-heads --plain``)."""
     lazy_metrics: bool | None = None
     """Keep each update's metrics on the device and read them back only for the logged update
     (one per 100 agent steps), checking then for a NaN/inf loss in any update since (named with

@@ -216,7 +216,7 @@ def test_update_throughput_times_the_compiling_update_apart(
         "--hidden", "8", "--batch", "4", "--updates", "2", "--matmul-size", "64", "--compile"])
     runpy.run_path(str(root / "benchmarks" / "update_throughput.py"), run_name="__main__")
     lines = capsys.readouterr().out.strip().splitlines()
-    assert any(line.endswith("compile True") for line in lines if line.startswith("shape "))
+    assert any(" compile True " in line for line in lines if line.startswith("shape "))
     line = next(line for line in lines if line.startswith("compile "))
     assert re.fullmatch(r"compile compiled; first update s \d+\.\d, compile s -?\d+\.\d", line)
     assert lines[-1].startswith("updates/s ") and float(lines[-1].split()[1]) > 0

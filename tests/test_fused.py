@@ -15,8 +15,10 @@ from torch import nn
 
 from latentwrap.model import WorldModel, mlp, shared_input_mlps
 from latentwrap.policy import Critic
+from pretrain.__main__ import parse_args
 from pretrain.agent import Agent
 from pretrain.buffer import Batch, ReplayBuffer
+from pretrain.trainer import Trainer
 
 torch.set_num_threads(1)
 
@@ -34,12 +36,6 @@ def make_batches(count: int) -> list[Batch]:
                        float(torch.randn((), generator=g)), torch.randn(OBS_DIM, generator=g),
                        False, t == 39)
     return [buffer.sample(B, g) for _ in range(count)]
-
-
-def unfused(agent: Agent) -> Agent:
-    for module in (agent.model, *((agent.critic, agent.critic_target) if agent.policy else ())):
-        module.fuse_heads = False
-    return agent
 
 
 @pytest.mark.parametrize("widths", [((16, 16), (16, 16)), ((16,), (24, 8)), ((), ())])
@@ -75,6 +71,8 @@ def test_fused_step_and_critic_run_one_product_for_both_first_layers(monkeypatch
     monkeypatch.setattr(F, "linear", counting)
     model = WorldModel((OBS_DIM,), ACTION_DIM, latent_dim=LATENT, hidden_dims=(HIDDEN, HIDDEN))
     critic = Critic(LATENT, ACTION_DIM, HIDDEN)
+    assert not model.fuse_heads and not critic.fuse_heads  # opt-in
+    model.fuse_heads = critic.fuse_heads = True
     z, a = torch.randn(4, LATENT), torch.rand(4, ACTION_DIM)
     model.step(z, a)
     assert rows == [2 * HIDDEN, HIDDEN, LATENT, HIDDEN, 1]  # stacked first layers, then each net
@@ -93,15 +91,14 @@ def test_full_updates_match_the_plain_form(kwargs) -> None:
     def run(fuse: bool) -> tuple[Agent, list[dict[str, float]]]:
         torch.manual_seed(0)
         agent = Agent((OBS_DIM,), ACTION_DIM, latent_dim=LATENT, hidden_dim=HIDDEN, horizon=H,
-                      **kwargs)
-        if not fuse:
-            unfused(agent)
+                      fuse_heads=fuse, **kwargs)
         g = torch.Generator().manual_seed(1)
         return agent, [agent.update(batch, std=0.3, generator=g) for batch in make_batches(3)]
 
     fused, fused_metrics = run(True)
     plain, plain_metrics = run(False)
-    assert fused.model.fuse_heads and not plain.model.fuse_heads
+    assert all(m.fuse_heads for m in fused.modules().values())
+    assert not any(m.fuse_heads for m in plain.modules().values())
     for f, p in zip(fused_metrics, plain_metrics, strict=True):
         assert f.keys() == p.keys()
         for key in f:
@@ -123,7 +120,7 @@ def test_full_updates_match_the_plain_form(kwargs) -> None:
 def test_fused_heads_keep_the_parameter_names_checkpoints_store() -> None:
     model = WorldModel((OBS_DIM,), ACTION_DIM, latent_dim=LATENT, hidden_dims=(HIDDEN, HIDDEN))
     plain = copy.deepcopy(model)
-    plain.fuse_heads = False
+    model.fuse_heads = True
     assert list(model.state_dict()) == list(plain.state_dict())
     assert {"dynamics.0.weight", "reward_head.0.weight"} <= set(model.state_dict())
     z, a = torch.randn(3, LATENT), torch.rand(3, ACTION_DIM)
@@ -137,7 +134,8 @@ def test_update_throughput_times_the_plain_form_beside_the_default(
     monkeypatch.syspath_prepend(str(root / "benchmarks"))
     monkeypatch.setattr(sys, "argv", [
         "update_throughput.py", "--obs-dim", "4", "--act-dim", "2", "--latent-dim", "4",
-        "--hidden", "8", "--batch", "4", "--updates", "3", "--matmul-size", "64", "--plain"])
+        "--hidden", "8", "--batch", "4", "--updates", "3", "--matmul-size", "64", "--plain",
+        "--fuse-heads"])
     made: list[Agent] = []
     real_init = Agent.__init__
 
@@ -156,3 +154,13 @@ def test_update_throughput_times_the_plain_form_beside_the_default(
     assert fused.model.fuse_heads and fused.critic.fuse_heads
     assert not plain.model.fuse_heads and not plain.critic.fuse_heads
     assert not plain.critic_target.fuse_heads and not plain.losses.active
+
+
+def test_the_config_switch_reaches_every_module(tmp_path) -> None:
+    cfg = parse_args(["--env", "Pendulum-v1", "--steps", "10", "--out", str(tmp_path),
+                      "--set", "fuse_heads=true", "--set", "hidden_dim=16",
+                      "--set", "batch_size=8"])[0]
+    assert cfg.fuse_heads is True
+    agent = Trainer(cfg, progress=False).agent
+    assert all(m.fuse_heads for m in (agent.model, agent.critic, agent.critic_target))
+    assert parse_args([])[0].fuse_heads is False
