@@ -21,15 +21,14 @@ runs and resumes the others. ``OUT/workers/<task>-seed-<S>.json`` names the host
 of each run's latest attempt. At the end, and with ``--summarize``, ``OUT/summary/`` gets one CSV
 per task (mean, std, min, max and n of the evaluation return across seeds at each evaluation
 step), ``summary.md`` with the same tables, and one learning-curve PNG per task (with
-matplotlib). Ray is imported only here, and only to run a sweep; see ``docs/sweeps.md``.
+matplotlib; :mod:`pretrain.sweep_summary`). Ray is imported only here, and only to run a
+sweep; see ``docs/sweeps.md``.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import os
 import socket
 import struct
@@ -40,10 +39,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pretrain.sweep_summary import eval_rows as _rows
+from pretrain.sweep_summary import seed_stats, summarize
+
 __all__ = ["Run", "SweepOptions", "is_finished", "main", "parse_args", "run_sweep",
            "seed_stats", "summarize", "task_dir_name"]
 
-SUMMARY_DIR = "summary"
 WORKERS_DIR = "workers"
 #: How a run stands, as the progress lines show it.
 STATES = ("pending", "running", "retrying", "done", "failed")
@@ -202,13 +203,6 @@ def _safetensors_meta(path: Path) -> dict[str, Any]:
         (size,) = struct.unpack("<Q", f.read(8))
         header = json.loads(f.read(size))
     return json.loads(header.get("__metadata__", {}).get("meta", "{}"))
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return [row for row in csv.DictReader(f) if row.get("env_step")]
 
 
 def is_finished(run_dir: str | Path, steps: int) -> bool:
@@ -438,115 +432,6 @@ def _short(exc: BaseException) -> str:
     """The gist of a Ray error: its class and the last line of its message."""
     lines = [line for line in str(exc).strip().splitlines() if line.strip()]
     return f"{type(exc).__name__}: {lines[-1].strip() if lines else ''}"
-
-
-# --------------------------------------------------------------------------- aggregation
-def seed_stats(curves: dict[int, dict[int, float]]) -> list[dict[str, float]]:
-    """Mean, std (population, ddof 0), min, max and n across seeds at each evaluation step.
-
-    Args:
-        curves: ``{seed: {env_step: eval_return}}``.
-
-    Returns:
-        One row per env step any seed reached, ascending; ``n`` counts the seeds there.
-
-    Example:
-        >>> seed_stats({1: {100: 1.0, 200: 3.0}, 2: {100: 3.0}})
-        [{'env_step': 100, 'mean': 2.0, 'std': 1.0, 'min': 1.0, 'max': 3.0, 'n': 2}, \
-{'env_step': 200, 'mean': 3.0, 'std': 0.0, 'min': 3.0, 'max': 3.0, 'n': 1}]
-    """
-    steps = sorted({step for curve in curves.values() for step in curve})
-    rows = []
-    for step in steps:
-        values = [curve[step] for curve in curves.values() if step in curve]
-        mean = math.fsum(values) / len(values)
-        std = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / len(values))
-        rows.append({"env_step": step, "mean": round(mean, 4), "std": round(std, 4),
-                     "min": min(values), "max": max(values), "n": len(values)})
-    return rows
-
-
-def _load_curves(sweep_dir: Path) -> dict[str, dict[int, dict[int, float]]]:
-    """``{task: {seed: {env_step: eval_return}}}`` of every ``<task>/seed-<S>/eval.csv``."""
-    tasks: dict[str, dict[int, dict[int, float]]] = {}
-    for task_dir in sorted(p for p in sweep_dir.iterdir() if p.is_dir()):
-        for run_dir in sorted(task_dir.glob("seed-*")):
-            seed = run_dir.name.removeprefix("seed-")
-            rows = _rows(run_dir / "eval.csv")
-            if rows and seed.lstrip("-").isdigit():
-                tasks.setdefault(task_dir.name, {})[int(seed)] = {
-                    int(r["env_step"]): float(r["eval_return"]) for r in rows}
-    return tasks
-
-
-def summarize(sweep_dir: str | Path, *, stream: Any = None) -> dict[str, list[dict[str, float]]]:
-    """Writes ``sweep_dir/summary/``: ``<task>.csv`` and ``<task>.png`` per task, ``summary.md``.
-
-    PNGs need matplotlib; without it they are skipped with a note. Returns the rows per task.
-
-    Raises:
-        FileNotFoundError: When ``sweep_dir`` holds no ``<task>/seed-<S>/eval.csv``.
-    """
-    stream = stream or sys.stdout
-    sweep_dir = Path(sweep_dir)
-    curves = _load_curves(sweep_dir) if sweep_dir.is_dir() else {}
-    if not curves:
-        raise FileNotFoundError(f"no <task>/seed-<S>/eval.csv under {sweep_dir}")
-    out = sweep_dir / SUMMARY_DIR
-    out.mkdir(parents=True, exist_ok=True)
-    fields = ["env_step", "mean", "std", "min", "max", "n"]
-    stats = {task: seed_stats(seeds) for task, seeds in curves.items()}
-    for task, rows in stats.items():
-        with open(out / f"{task}.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(rows)
-    plotted = _plot(stats, out, stream)
-    lines = [f"# Sweep summary: {sweep_dir}", "",
-             "Evaluation return across seeds at each evaluation step (std: population, ddof 0; "
-             "n: seeds evaluated there).", ""]
-    for task, rows in stats.items():
-        seeds = ", ".join(str(s) for s in sorted(curves[task]))
-        lines += [f"## {task} (seeds {seeds})", ""]
-        if task in plotted:
-            lines += [f"![{task}]({task}.png)", ""]
-        lines += ["| env step | mean | std | min | max | n |",
-                  "|---:|---:|---:|---:|---:|---:|"]
-        lines += [f"| {r['env_step']} | {r['mean']:.1f} | {r['std']:.1f} | {r['min']:.1f} | "
-                  f"{r['max']:.1f} | {r['n']} |" for r in rows]
-        lines.append("")
-    (out / "summary.md").write_text("\n".join(lines))
-    print(f"summary: {out / 'summary.md'} and {len(stats)} task CSV(s) in {out}", file=stream)
-    return stats
-
-
-def _plot(stats: dict[str, list[dict[str, float]]], out: Path, stream: Any) -> set[str]:
-    """One learning-curve PNG per task: the mean across seeds with a min-max band."""
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError:
-        print("note: matplotlib is not installed, so no PNG curves "
-              "(pip install matplotlib, or the dev extra)", file=stream)
-        return set()
-    for task, rows in stats.items():
-        steps = [r["env_step"] for r in rows]
-        fig = Figure(figsize=(5.2, 3.8))
-        FigureCanvasAgg(fig)
-        ax = fig.add_subplot()
-        n = max(r["n"] for r in rows)
-        line, = ax.plot(steps, [r["mean"] for r in rows], marker="o" if len(rows) < 15 else None,
-                        ms=3, label=f"mean of {n} seed{'s' * (n > 1)}")
-        ax.fill_between(steps, [r["min"] for r in rows], [r["max"] for r in rows],
-                        color=line.get_color(), alpha=0.2, linewidth=0, label="min-max")
-        ax.set_title(task)
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("evaluation return")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / f"{task}.png", dpi=120)
-    return set(stats)
 
 
 # ------------------------------------------------------------------------------------ CLI

@@ -135,10 +135,14 @@ def test_a_killed_worker_is_retried_and_never_rewrites_evaluation_rows(
     thread.start()
     run_dir = tmp_path / "Pendulum-v1" / "seed-3"
     status = tmp_path / WORKERS_DIR / "Pendulum-v1-seed-3.json"
-    deadline = time.time() + 120
-    while time.time() < deadline and not (status.is_file() and (run_dir / RESUME_FILE).is_file()
-                                          and eval_rows(run_dir)):
+    def resumable() -> bool:
+        return (status.is_file() and (run_dir / RESUME_FILE).is_file()
+                and (run_dir / "eval.csv").is_file() and bool(eval_rows(run_dir)))
+
+    deadline = time.time() + 300  # Ray starts slowly on a loaded machine
+    while time.time() < deadline and not resumable():
         time.sleep(0.05)  # killed once it has a state to resume from
+    assert resumable(), "the run wrote no evaluation and resume state within 300 s"
     seen = eval_rows(run_dir)
     pid = json.loads(status.read_text())["pid"]
     os.kill(pid, signal.SIGKILL)
