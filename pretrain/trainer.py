@@ -31,10 +31,8 @@ Example:
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -57,6 +55,7 @@ from pretrain.config import Config
 from pretrain.metrics import LazyMetrics, lazy_by_default, read_back
 from pretrain.precision import bf16_warning
 from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state
+from pretrain.run_files import append_csv, drop_rows_after, progress_bar, summary_writer
 
 __all__ = ["Trainer", "RESUME_FILE", "EVAL_FILE", "LOSSES_FILE", "EPISODES_FILE"]
 
@@ -213,8 +212,8 @@ class Trainer:
         warning = bf16_warning(cfg.bf16, self.device)
         if warning:
             warnings.warn(warning, RuntimeWarning, stacklevel=2)
-        writer = _summary_writer(self.out / "tb")
-        bar = _progress_bar(cfg.steps, self.env_step, enabled=self.progress)
+        writer = summary_writer(self.out / "tb")
+        bar = progress_bar(cfg.steps, self.env_step, enabled=self.progress)
         previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         for sig in previous:
             signal.signal(sig, self._request_stop)
@@ -265,7 +264,7 @@ class Trainer:
                         self.history.append((self.env_step, dict(metrics)))
                         for key, value in metrics.items():
                             writer.add_scalar(key, value, self.env_step)
-                        _append_csv(self.out / LOSSES_FILE,
+                        append_csv(self.out / LOSSES_FILE,
                                     {"env_step": self.env_step,
                                      **{k: round(v, 6) for k, v in metrics.items()}})
                         bar.set_postfix(ret=f"{ep_return:.0f}",
@@ -273,7 +272,7 @@ class Trainer:
                 if done:
                     self.episode += 1
                     writer.add_scalar("train/episode_return", ep_return, self.env_step)
-                    _append_csv(self.out / EPISODES_FILE,
+                    append_csv(self.out / EPISODES_FILE,
                                 {"env_step": self.env_step, "episode": self.episode,
                                  "return": round(ep_return, 3), "seeding": int(seeding)})
                     bar.set_postfix(ret=f"{ep_return:.0f}", refresh=False)
@@ -410,7 +409,7 @@ class Trainer:
         self.eval_rows.append(row)
         writer.add_scalar("eval/return", self.last_eval, self.env_step)
         writer.flush()
-        _append_csv(self.out / EVAL_FILE, row)
+        append_csv(self.out / EVAL_FILE, row)
         self._save()
 
     # ------------------------------------------------------------------------ save / resume
@@ -494,63 +493,8 @@ class Trainer:
         self.eval_starts = int(counters.get("eval_starts", 0))
         self._eval_pending = bool(counters.get("eval_pending", False))
         for name in (EVAL_FILE, LOSSES_FILE, EPISODES_FILE):
-            _drop_rows_after(self.out / name, self.env_step)
+            drop_rows_after(self.out / name, self.env_step)
 
 
 class _EvaluationInterrupted(Exception):
     """A stop request ended the loop's evaluation before its last episode was done."""
-
-
-def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    """Appends one row, writing the header first if the file is new; keeps an existing file's
-    columns (a key it lacks is dropped, a column the row lacks stays empty)."""
-    fields = list(row)
-    if path.is_file():
-        with open(path, newline="") as f:
-            fields = next(csv.reader(f), fields)
-    new = not path.is_file()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore", restval="")
-        if new:
-            w.writeheader()
-        w.writerow(row)
-
-
-def _drop_rows_after(path: Path, env_step: int) -> None:
-    """Drops a log's rows newer than the resume state: a kill between appending a row and saving
-    the state leaves some, and the resumed run writes those steps again."""
-    if not path.is_file():
-        return
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows, fields = list(reader), reader.fieldnames or []
-    kept = [row for row in rows if int(row["env_step"]) <= env_step]
-    if len(kept) == len(rows):
-        return
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(kept)
-    os.replace(tmp, path)
-
-
-def _summary_writer(logdir: Path) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is a dependency, but don't die for want of logs
-        return _NullWriter()
-    return SummaryWriter(str(logdir))
-
-
-class _NullWriter:
-    def add_scalar(self, *args: Any, **kwargs: Any) -> None: ...
-    def flush(self) -> None: ...
-    def close(self) -> None: ...
-
-
-def _progress_bar(total: int, initial: int, *, enabled: bool) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, unit="step", disable=not enabled,
-                dynamic_ncols=True, desc="env steps")
