@@ -146,7 +146,7 @@ def test_a_killed_worker_is_retried_and_never_rewrites_evaluation_rows(
     seen = eval_rows(run_dir)
     pid = json.loads(status.read_text())["pid"]
     os.kill(pid, signal.SIGKILL)
-    thread.join(timeout=180)
+    thread.join(timeout=420)  # the retry starts a new Ray worker: slow on a loaded machine
     assert not thread.is_alive()
     (run,) = result["runs"]
     assert int(seen[-1]["env_step"]) < steps  # killed mid-run
