@@ -13,7 +13,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("latentwrap", "pretrain")
-MAX_LINES = 450
+#: the longest a module may grow before it is split, per package
+MAX_LINES = {"latentwrap": 450, "pretrain": 500}
 
 
 def _module_name(path: Path) -> str:
@@ -146,10 +147,11 @@ def test_latentwrap_never_imports_pretrain() -> None:
     assert not found, found
 
 
-@pytest.mark.parametrize("name", sorted(n for n in MODULES if n.startswith("latentwrap")))
-def test_latentwrap_modules_stay_small(name: str) -> None:
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_modules_stay_small(name: str) -> None:
     lines = len(MODULES[name].read_text().splitlines())
-    assert lines <= MAX_LINES, f"{name} has {lines} lines (> {MAX_LINES}): split it"
+    limit = MAX_LINES[name.split(".")[0]]
+    assert lines <= limit, f"{name} has {lines} lines (> {limit}): split it"
 
 
 # Packaging.
