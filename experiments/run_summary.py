@@ -9,6 +9,12 @@ row per 100 agent steps), the mean return of the training episodes that ended in
 (``episodes.csv``, random seed episodes left out) and the evaluations in it (``eval.csv``).
 With ``--random`` (a ``benchmarks/random_baseline.py`` JSON), the last line counts the
 evaluations above the random policy's mean and above its best episode.
+
+With ``--critic`` (DDPG runs), three more columns: the median critic loss, the mean Q of the
+replay batches (``train/q``), and the episode return that Q stands for, ``Q (1 - gamma) T``
+with ``T`` agent steps per episode (episode env steps over the run's action repeat; ``gamma``
+from its ``config.json``): what a policy earning the same reward at every step would have to
+return for Q to be right. Far above the evaluation returns, it shows an overestimating critic.
 """
 
 from __future__ import annotations
@@ -56,7 +62,27 @@ def binned(rows: list[dict[str, str]], key: str, every: int,
     return {start: float(fn(values)) for start, values in sorted(groups.items())}
 
 
-def summarize(run: Path, every: int, random_returns: list[float] | None = None) -> list[str]:
+def q_return_scale(run: Path, episodes: list[dict[str, str]]) -> float:
+    """``(1 - gamma) * T``: turns a Q value into the per-episode return it stands for.
+
+    Example:
+        >>> import json, tempfile
+        >>> run = Path(tempfile.mkdtemp())
+        >>> _ = (run / "config.json").write_text(json.dumps({"gamma": 0.99, "action_repeat": 2}))
+        >>> rows = [{"env_step": str(1000 * i)} for i in (1, 2, 3)]
+        >>> round(q_return_scale(run, rows), 6)  # 1000 env steps per episode, 500 agent steps
+        5.0
+    """
+    config = json.loads((run / "config.json").read_text())
+    steps = sorted(int(float(r["env_step"])) for r in episodes)
+    if len(steps) < 2:
+        raise ValueError(f"{run}: --critic needs at least two episodes in episodes.csv")
+    env_steps = float(np.median(np.diff(steps)))
+    return (1.0 - float(config["gamma"])) * env_steps / int(config["action_repeat"])
+
+
+def summarize(run: Path, every: int, random_returns: list[float] | None = None,
+              critic: bool = False) -> list[str]:
     """The printed lines for one run directory."""
     losses = read_rows(run / "losses.csv")
     episodes = [r for r in read_rows(run / "episodes.csv") if r.get("seeding", "0") == "0"]
@@ -67,14 +93,21 @@ def summarize(run: Path, every: int, random_returns: list[float] | None = None) 
     keys = [k for k in (losses[0] if losses else {}) if k.startswith("loss/")
             and k != "loss/model_grad_norm" and not k.startswith("loss/critic")
             and not k.startswith("loss/actor")]
-    columns = {k: binned(losses, k, every) for k in keys}
+    if critic:
+        keys += ["loss/critic", "train/q"]
+    columns = {k: binned(losses, k, every, reduce="mean" if k == "train/q" else "median")
+               for k in keys}
+    if critic:
+        scale = q_return_scale(run, read_rows(run / "episodes.csv"))
+        keys.append("Q return")
+        columns["Q return"] = {k: v * scale for k, v in columns["train/q"].items()}
     train = binned(episodes, "return", every, reduce="mean")
     evaluations: dict[int, list[str]] = defaultdict(list)
     for row in evals:
         step = int(float(row["env_step"]))
         evaluations[(step - 1) // every * every].append(f"{float(row['eval_return']):.0f}")
     starts = sorted(set().union(*columns.values(), train, evaluations))
-    names = [k.removeprefix("loss/") for k in keys]
+    names = [k.removeprefix("loss/").removeprefix("train/") for k in keys]
     lines = [f"{run}", "env steps     " + "".join(f"{n:>13}" for n in names)
              + "   train return   eval"]
     for start in starts:
@@ -99,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", help="run directories holding losses.csv and eval.csv")
     p.add_argument("--every", type=int, default=5000, help="env steps per bin")
     p.add_argument("--random", type=Path, help="random_baseline.py JSON of the same task")
+    p.add_argument("--critic", action="store_true",
+                   help="add the critic loss, the mean Q and the episode return Q stands for")
     args = p.parse_args(argv)
     random_returns = None
     if args.random is not None:
@@ -107,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
           f"git revision: {git_revision()} (each run's own commands, revisions and machine: "
           "its provenance.json)")
     for run in map(Path, args.runs):
-        print("\n".join(summarize(run, args.every, random_returns)))
+        print("\n".join(summarize(run, args.every, random_returns, critic=args.critic)))
     return 0
 
 

@@ -215,3 +215,27 @@ def test_eval_gap_episode_learns_only_when_asked(tmp_path: Path) -> None:
     assert actor_unchanged()  # the frozen snapshot acts without learning
     diagnose_eval_gap.episode(t, update=True)
     assert not actor_unchanged()  # updating as the training loop does
+
+
+def test_run_summary_critic_columns_turn_q_into_an_episode_return(tmp_path: Path,
+                                                                   capsys) -> None:
+    import json
+
+    run_summary = _load("run_summary")
+    (tmp_path / "config.json").write_text(json.dumps({"gamma": 0.98, "action_repeat": 4}))
+    (tmp_path / "losses.csv").write_text(
+        "env_step,loss/consistency,loss/critic,train/q\n"
+        "800,1.0,2.0,10.0\n1600,1.0,4.0,30.0\n2400,1.0,9.0,50.0\n")
+    (tmp_path / "episodes.csv").write_text(
+        "env_step,episode,return,seeding\n1000,1,5,1\n2000,2,7,0\n3000,3,9,0\n")
+    (tmp_path / "eval.csv").write_text("env_step,eval_return\n2000,6\n")
+    assert run_summary.main([str(tmp_path), "--every", "2000", "--critic"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[3].split()[2:6] == ["consistency", "critic", "q", "Q"]
+    first, second = lines[4].split(), lines[5].split()
+    # mean Q 20 then 50; 1000 env steps / repeat 4 = 250 agent steps, (1 - 0.98) * 250 = 5
+    assert first[:5] == ["0-2000", "1.000", "3.000", "20.000", "100.000"]
+    assert second[:5] == ["2000-4000", "1.000", "9.000", "50.000", "250.000"]
+    (tmp_path / "episodes.csv").write_text("env_step,episode,return,seeding\n1000,1,5,1\n")
+    with pytest.raises(ValueError, match="at least two episodes"):
+        run_summary.main([str(tmp_path), "--critic"])
