@@ -130,17 +130,24 @@ def test_probe_state_of_a_dmc_env_is_its_state_observation() -> None:
     assert state.shape == values.shape and np.allclose(np.sort(state), np.sort(values))
 
 
+def write_run(run: Path, losses: str, episodes: str, evals: str) -> None:
+    """A run directory's logs: ``losses`` with its header, the other two without theirs."""
+    (run / "losses.csv").write_text(losses)
+    (run / "episodes.csv").write_text("env_step,episode,return,seeding\n" + episodes)
+    (run / "eval.csv").write_text("env_step,eval_return\n" + evals)
+
+
 def test_run_summary_bins_losses_and_counts_evaluations_above_random(tmp_path: Path,
                                                                       capsys) -> None:
     import json
 
     run_summary = _load("run_summary")
-    (tmp_path / "losses.csv").write_text(
-        "env_step,loss/consistency,loss/model_grad_norm,loss/state,loss/reward\n"
-        "800,9.0,1.0,1.0,8.0\n1600,7.0,1.0,1.0,6.0\n2400,3.0,1.0,0.5,2.5\n3200,1.0,1.0,0.5,0.5\n")
-    (tmp_path / "episodes.csv").write_text(
-        "env_step,episode,return,seeding\n1000,1,900,1\n2000,2,100,0\n3000,3,300,0\n4000,4,500,0\n")
-    (tmp_path / "eval.csv").write_text("env_step,eval_return\n2000,150\n4000,420\n")
+    write_run(tmp_path,
+              "env_step,loss/consistency,loss/model_grad_norm,loss/state,loss/reward\n"
+              "800,9.0,1.0,1.0,8.0\n1600,7.0,1.0,1.0,6.0\n2400,3.0,1.0,0.5,2.5\n"
+              "3200,1.0,1.0,0.5,0.5\n",
+              "1000,1,900,1\n2000,2,100,0\n3000,3,300,0\n4000,4,500,0\n",
+              "2000,150\n4000,420\n")
     baseline = tmp_path / "random.json"
     baseline.write_text(json.dumps({"returns": [200.0, 300.0, 250.0]}))
     assert run_summary.main([str(tmp_path), "--every", "2000", "--random", str(baseline)]) == 0
@@ -223,12 +230,10 @@ def test_run_summary_critic_columns_turn_q_into_an_episode_return(tmp_path: Path
 
     run_summary = _load("run_summary")
     (tmp_path / "config.json").write_text(json.dumps({"gamma": 0.98, "action_repeat": 4}))
-    (tmp_path / "losses.csv").write_text(
-        "env_step,loss/consistency,loss/critic,train/q\n"
-        "800,1.0,2.0,10.0\n1600,1.0,4.0,30.0\n2400,1.0,9.0,50.0\n")
-    (tmp_path / "episodes.csv").write_text(
-        "env_step,episode,return,seeding\n1000,1,5,1\n2000,2,7,0\n3000,3,9,0\n")
-    (tmp_path / "eval.csv").write_text("env_step,eval_return\n2000,6\n")
+    write_run(tmp_path,
+              "env_step,loss/consistency,loss/critic,train/q\n"
+              "800,1.0,2.0,10.0\n1600,1.0,4.0,30.0\n2400,1.0,9.0,50.0\n",
+              "1000,1,5,1\n2000,2,7,0\n3000,3,9,0\n", "2000,6\n")
     assert run_summary.main([str(tmp_path), "--every", "2000", "--critic"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[3].split()[2:6] == ["consistency", "critic", "q", "Q"]
