@@ -1,6 +1,7 @@
 """The result-summarising scripts: from ``benchmarks/`` the learning table and the op-time
 breakdown; from ``experiments/`` the latent probe's fit, the reacher targets' reader, the
-snapshot and eval-gap diagnostics, the loss-spike finder and the run summary."""
+fish starts' reader, the snapshot and eval-gap diagnostics, the loss-spike finder and the run
+summary."""
 
 from __future__ import annotations
 
@@ -102,6 +103,25 @@ def test_snapshot_stability_updates_between_evaluations(tmp_path: Path) -> None:
     assert len(returns) == 3 and returns[0] == run_snapshot.restore(tmp_path).evaluate(1)
     after = list(t.agent.modules()["actor"].parameters())
     assert any(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
+
+
+def test_fish_starts_reads_the_start_and_plays_the_evaluation_episode(tmp_path: Path) -> None:
+    from pretrain.config import Config
+    from pretrain.trainer import Trainer
+
+    fish_starts = _load("fish_starts")
+    cfg = Config(env="dm_control/fish-upright-v0", steps=1000, seed_episodes=1, batch_size=16,
+                 hidden_dim=16, latent_dim=8, eval_every=1000, eval_episodes=1, out=str(tmp_path))
+    Trainer(cfg, progress=False).run()
+    t = run_snapshot.restore(tmp_path)
+    seeds = run_snapshot.next_eval_seeds(t, 2)
+    rows = [fish_starts.episode(t, seed) for seed in seeds]
+    for seed, (start, end, ret) in zip(seeds, rows, strict=True):
+        obs, _ = t.eval_env.reset(seed=int(seed))
+        assert start == float(obs["upright"])  # the seeded start's own uprightness
+        assert -1.0 <= end <= 1.0
+        assert ret == pytest.approx(run_snapshot.returns(t, [seed])[0])  # the greedy episode
+    assert rows[0][0] != rows[1][0]  # each seed its own start
 
 
 def test_loss_spikes_finds_the_jump_and_the_evaluation_after_it(tmp_path: Path, capsys) -> None:
