@@ -1,7 +1,7 @@
 """The result-summarising scripts: from ``benchmarks/`` the learning table and the op-time
 breakdown; from ``experiments/`` the latent probe's fit, the reacher targets' reader, the
-fish starts' reader, the snapshot and eval-gap diagnostics, the loss-spike finder and the run
-summary."""
+fish starts' reader, the critic's bias, the snapshot and eval-gap diagnostics, the loss-spike
+finder and the run summary."""
 
 from __future__ import annotations
 
@@ -122,6 +122,27 @@ def test_fish_starts_reads_the_start_and_plays_the_evaluation_episode(tmp_path: 
         assert -1.0 <= end <= 1.0
         assert ret == pytest.approx(run_snapshot.returns(t, [seed])[0])  # the greedy episode
     assert rows[0][0] != rows[1][0]  # each seed its own start
+
+
+def test_critic_bias_compares_q_with_the_discounted_return_of_the_same_episode(
+        tmp_path: Path) -> None:
+    from pretrain.config import Config
+    from pretrain.trainer import Trainer
+
+    critic_bias = _load("critic_bias")
+    rewards = np.random.default_rng(0).uniform(-1, 1, size=7)
+    direct = [sum(0.9 ** k * r for k, r in enumerate(rewards[t:])) for t in range(7)]
+    assert np.allclose(critic_bias.discounted_returns(rewards, 0.9), direct)
+
+    cfg = Config(env="Pendulum-v1", steps=400, seed_episodes=1, batch_size=16, hidden_dim=16,
+                 latent_dim=8, eval_every=400, eval_episodes=1, out=str(tmp_path))
+    Trainer(cfg, progress=False).run()
+    t = run_snapshot.restore(tmp_path)
+    seed = run_snapshot.next_eval_seeds(t, 1)[0]
+    ep = critic_bias.episode(t, seed, explore=False)
+    assert ep["q1"].shape == ep["q2"].shape == ep["rewards"].shape == (200,)  # Pendulum's limit
+    assert ep["rewards"].sum() == pytest.approx(run_snapshot.returns(t, [seed])[0])
+    assert not np.allclose(ep["q1"], ep["q1"][0])  # one Q per visited state, not one per episode
 
 
 def test_loss_spikes_finds_the_jump_and_the_evaluation_after_it(tmp_path: Path, capsys) -> None:
