@@ -9,7 +9,8 @@ half of each episode, the critics' ``Q1``, ``Q2`` and ``min(Q1, Q2)`` at the act
 the discounted return that followed, ``G_t = sum_k gamma^k r_{t+k}`` up to the episode's end.
 Only the first half is compared: ``G_t`` there misses at most ``gamma^(T/2)`` of a tail that
 the critic's bootstrap counts (the time limit is not terminal), and that bound is printed.
-A critic that overestimates shows ``Q`` well above ``G``.
+A critic that overestimates shows ``Q`` well above ``G``; on DMC tasks, whose rewards are at
+most 1 per env step, no policy's ``Q`` can exceed ``action_repeat / (1 - gamma)``.
 """
 
 from __future__ import annotations
@@ -81,7 +82,11 @@ def main() -> None:
               f"{tail:10.2f}")
     g, q = np.concatenate(all_g), np.concatenate(all_q)
     print(f"all: mean G {g.mean():.2f}, mean min Q {q.mean():.2f} ({q.mean() / g.mean():.2f}x), "
-          f"mean |min Q - G| {np.abs(q - g).mean():.2f}")
+          f"mean |min Q - G| {np.abs(q - g).mean():.2f}, largest min Q {q.max():.2f}")
+    if t.cfg.env.startswith("dm_control/"):  # DMC rewards lie in [0, 1] per env step
+        bound = t.cfg.action_repeat / (1.0 - gamma)
+        print(f"no policy's Q can exceed {bound:.1f} here (action repeat {t.cfg.action_repeat}, "
+              "DMC rewards at most 1 per env step)")
 
 
 if __name__ == "__main__":
