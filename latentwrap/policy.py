@@ -44,24 +44,34 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Twin Q heads over a shared ``Linear -> LayerNorm -> Tanh`` layer of ``concat(z, a)``."""
+    """Twin Q heads over a shared ``Linear -> LayerNorm -> Tanh`` layer of ``concat(z, a)``.
 
-    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512) -> None:
+    With ``separate_trunks``, each head reads its own such layer (``trunk`` for Q1, ``trunk2``
+    for Q2), as TD3's two independent critics do; the authors' TCRL shares one.
+    """
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 512, *,
+                 separate_trunks: bool = False) -> None:
         super().__init__()
         self.trunk = _trunk(latent_dim + action_dim, hidden_dim)
+        self.trunk2 = _trunk(latent_dim + action_dim, hidden_dim) if separate_trunks else None
         self.q1 = mlp(hidden_dim, (hidden_dim,), 1)
         self.q2 = mlp(hidden_dim, (hidden_dim,), 1)
         self.apply(orthogonal_init_)
 
     #: Run the first layers of the two Q heads, which read the same trunk output, as one
     #: product (:func:`latentwrap.model.shared_input_mlps`; the same numbers to float rounding).
-    #: Off by default, like :attr:`latentwrap.model.WorldModel.fuse_heads`.
+    #: Off by default, like :attr:`latentwrap.model.WorldModel.fuse_heads`; no effect with
+    #: separate trunks, whose heads read different inputs.
     fuse_heads: bool = False
 
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(q1, q2)``, each of shape ``z.shape[:-1]``."""
-        h = self.trunk(torch.cat([z, a], dim=-1))
-        if self.fuse_heads:
+        x = torch.cat([z, a], dim=-1)
+        h = self.trunk(x)
+        if self.trunk2 is not None:
+            q1, q2 = self.q1(h), self.q2(self.trunk2(x))
+        elif self.fuse_heads:
             q1, q2 = shared_input_mlps(h, (self.q1, self.q2))
         else:
             q1, q2 = self.q1(h), self.q2(h)
@@ -89,7 +99,9 @@ def load_policy(ckpt: str | os.PathLike | Checkpoint) -> tuple[Actor, Critic]:
     latent, action = ckpt.model.latent_dim, ckpt.model.action_dim
     try:
         hidden = int(parts["actor"]["trunk.0.weight"].shape[0])
-        actor, critic = Actor(latent, action, hidden), Critic(latent, action, hidden)
+        separate = any(k.startswith("trunk2.") for k in parts["critic"])
+        actor = Actor(latent, action, hidden)
+        critic = Critic(latent, action, hidden, separate_trunks=separate)
         actor.load_state_dict(parts["actor"])
         critic.load_state_dict(parts["critic"])
     except (KeyError, RuntimeError) as exc:

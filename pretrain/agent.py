@@ -138,6 +138,7 @@ class Agent:
             eager, with a warning, where compilation fails).
         fuse_heads: Sets ``fuse_heads`` of the world model and the critics (one product for the
             first layers of nets that read the same input).
+        separate_critic_trunks: Each Q head its own first layer (``Critic(separate_trunks=)``).
         device: Torch device.
     """
 
@@ -165,6 +166,7 @@ class Agent:
         bf16: bool = False,
         compile: bool = False,
         fuse_heads: bool = False,
+        separate_critic_trunks: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         self.device = torch.device(device)
@@ -177,8 +179,10 @@ class Agent:
         self.policy = policy
         if policy:
             self.actor = Actor(latent_dim, action_dim, hidden_dim).to(self.device)
-            self.critic = Critic(latent_dim, action_dim, hidden_dim).to(self.device)
-            self.critic_target = Critic(latent_dim, action_dim, hidden_dim).to(self.device)
+            critic = dict(separate_trunks=separate_critic_trunks)
+            self.critic = Critic(latent_dim, action_dim, hidden_dim, **critic).to(self.device)
+            self.critic_target = Critic(latent_dim, action_dim, hidden_dim, **critic
+                                        ).to(self.device)
             self.critic_target.load_state_dict(self.critic.state_dict())
             self.critic_target.requires_grad_(False)
             self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)

@@ -159,6 +159,11 @@ class Config:
     dynamics and the reward head, the two Q heads (``WorldModel.fuse_heads``,
     ``Critic.fuse_heads``). Same numbers to float rounding; off by default, as it did not pay on
     the CPUs measured (``python benchmarks/update_throughput.py --fuse-heads --plain``)."""
+    separate_critic_trunks: bool = False
+    """Give each of the twin Q heads its own ``Linear -> LayerNorm -> Tanh`` first layer, as
+    TD3's independent critics; ``False`` (the authors' TCRL) shares one, and the two heads then
+    agree closely, so ``min(Q1, Q2)`` corrects little overestimation
+    (``python experiments/critic_bias.py RUN``)."""
     lazy_metrics: bool | None = None
     """Keep each update's metrics on the device and read them back only for the logged update
     (one per 100 agent steps), checking then for a NaN/inf loss in any update since (named with

@@ -105,8 +105,8 @@ class Trainer:
             reward_coef=cfg.reward_coef, loss=cfg.loss, tau=cfg.tau, gamma=cfg.gamma,
             std_clip=cfg.std_clip, inverse_dynamics=cfg.inverse_dynamics,
             policy=cfg.mode == "ddpg", bf16=cfg.bf16, compile=cfg.compile,
-            fuse_heads=cfg.fuse_heads, device=self.device,
-            augment=random_shift if cfg.pixels else None,
+            fuse_heads=cfg.fuse_heads, separate_critic_trunks=cfg.separate_critic_trunks,
+            device=self.device, augment=random_shift if cfg.pixels else None,
         )
         capacity = max(1024, math.ceil(cfg.steps / cfg.action_repeat) + 16)
         stored_shape = self.spec.shape
