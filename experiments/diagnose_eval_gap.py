@@ -1,6 +1,6 @@
 """Diagnose a gap between a run's evaluation and its training returns, from its resume state.
 
-    python experiments/diagnose_eval_gap.py results/learning/cartpole-swingup/ddpg-seed2
+    python experiments/diagnose_eval_gap.py results/learning/cartpole-swingup/ddpg-hardclamp-seed2
 
 Loads the run's last resume state (nothing is written), then prints: the greedy evaluation of
 that frozen snapshot, the same evaluation episodes acting with exploration noise (as training

@@ -1,6 +1,6 @@
 """How much a run's evaluation depends on which snapshot it catches: consecutive snapshots.
 
-    python experiments/snapshot_stability.py results/learning/cartpole-swingup/ddpg-seed2
+    python experiments/snapshot_stability.py results/learning/cartpole-swingup/ddpg-hardclamp-seed2
 
 Loads the run's last resume state (nothing is written), then alternates a greedy evaluation on
 the first ``--episodes`` starts of the snapshot's next evaluation (the same starts each time)

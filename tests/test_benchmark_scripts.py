@@ -1,7 +1,7 @@
 """The result-summarising scripts: from ``benchmarks/`` the learning table and the op-time
 breakdown; from ``experiments/`` the latent probe's fit, the reacher targets' reader, the
-fish starts' reader, the critic's bias, the snapshot and eval-gap diagnostics, the loss-spike
-finder and the run summary."""
+fish starts' reader, the evaluation spread, the critic's bias, the snapshot and eval-gap
+diagnostics, the loss-spike finder and the run summary."""
 
 from __future__ import annotations
 
@@ -229,6 +229,29 @@ def test_run_snapshot_restores_a_run_from_its_directory(tmp_path: Path) -> None:
         mine = restored.agent.modules()[name].state_dict()
         assert all(torch.equal(mine[k], v) for k, v in module.state_dict().items()), name
     assert restored.evaluate_episodes(1) == trained.evaluate_episodes(1)
+
+
+def test_eval_spread_replays_the_last_evaluation_and_new_starts_after_it(tmp_path: Path) -> None:
+    import csv
+
+    eval_spread = _load("eval_spread")
+    _tiny_run(tmp_path, steps=400, eval_episodes=2)
+    t = run_snapshot.restore(tmp_path)
+    last = eval_spread.last_eval_seeds(t)
+    with open(tmp_path / "eval.csv", newline="") as f:
+        logged = float(list(csv.DictReader(f))[-1]["eval_return"])
+    assert np.mean(run_snapshot.returns(t, last)) == pytest.approx(logged, abs=1e-3)
+    assert not set(last) & set(run_snapshot.next_eval_seeds(t, 2))  # new starts come after
+
+
+def test_eval_spread_refuses_a_run_before_its_first_evaluation(tmp_path: Path) -> None:
+    eval_spread = _load("eval_spread")
+    _tiny_run(tmp_path, eval_episodes=2)
+    t = run_snapshot.restore(tmp_path)
+    t.eval_starts = 1
+    with pytest.raises(ValueError, match="fewer than one evaluation's 2"):
+        eval_spread.last_eval_seeds(t)
+    assert t.eval_starts == 1  # left as it was
 
 
 def test_run_snapshot_refuses_a_directory_without_a_run(tmp_path: Path) -> None:
