@@ -87,9 +87,7 @@ class PolicyGuidance:
         action_dim = ckpt.model.action_dim
         if actor is not None and critic is not None:
             return cls(actor, critic, action_dim)
-        tensors = ckpt.tensors
-        held = {p for p in ("actor", "critic") if any(k.startswith(p + ".") for k in tensors)}
-        missing = [p for p in ("actor", "critic") if p not in held]
+        missing = [p for p in ("actor", "critic") if p not in cls.stored(ckpt)]
         if missing:
             raise ValueError(
                 "policy_guidance=True needs a DDPG actor and critic, but the checkpoint holds no "
@@ -99,6 +97,11 @@ class PolicyGuidance:
             )
         stored_actor, stored_critic = load_policy(ckpt)
         return cls(actor or stored_actor, critic or stored_critic, action_dim)
+
+    @staticmethod
+    def stored(ckpt: Checkpoint) -> set[str]:
+        """Which of ``"actor"`` and ``"critic"`` the checkpoint holds (a DDPG run holds both)."""
+        return {p for p in ("actor", "critic") if any(k.startswith(p + ".") for k in ckpt.tensors)}
 
     def act(self, z: torch.Tensor) -> torch.Tensor:
         """The actor's actions ``(B, action_dim)`` for latents ``(B, latent_dim)``.

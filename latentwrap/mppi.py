@@ -35,48 +35,20 @@ from latentwrap.actions import recorded_action_bounds
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.encoder import LatentEncoder
 from latentwrap.guidance import PolicyGuidance
+from latentwrap.planner_settings import DEFAULTS, PRESETS, check_memory, check_settings
 from latentwrap.rollout import BufferedRollout, discounted_returns
-from latentwrap.validation import check_float, check_int
+from latentwrap.sampling import ActionSampler, EliteMemory
+from latentwrap.sampling import refit as _refit
+from latentwrap.validation import check_bool, check_int
 
 __all__ = ["MPPIController"]
 
 
-def _refit(
-    mean: torch.Tensor,
-    std: torch.Tensor,
-    elite_actions: torch.Tensor,
-    elite_returns: torch.Tensor,
-    *,
-    temperature: float,
-    momentum: float,
-    min_std: float,
-    max_std: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One MPPI refit, in place: softmax weights over the elites, then their weighted mean/std.
-
-    Args:
-        mean: ``(N, H, A)`` current mean, updated in place (``momentum`` blends old and new).
-        std: ``(N, H, A)`` current std, replaced in place by the weighted std, clamped.
-        elite_actions: ``(N, K, H, A)``.
-        elite_returns: ``(N, K)``; non-finite entries must already be ``-inf``.
-        temperature, momentum, min_std, max_std: As for :class:`MPPIController`.
-
-    Returns:
-        ``(weights, ok)``: the normalised ``(N, K)`` weights and an ``(N,)`` mask of the envs that
-        had at least one finite elite; the others keep their mean and std unchanged.
-    """
-    best = elite_returns.amax(dim=1, keepdim=True)
-    ok = torch.isfinite(best).squeeze(1)
-    # exp(T * (G - max G)); rows without a finite return give NaN here and are zeroed.
-    weights = torch.exp(temperature * (elite_returns - best)).nan_to_num_(nan=0.0)
-    weights /= weights.sum(dim=1, keepdim=True).clamp_min(torch.finfo(weights.dtype).tiny)
-    new_mean = torch.einsum("nk,nkha->nha", weights, elite_actions)
-    deviation = (elite_actions - new_mean.unsqueeze(1)).square_()
-    new_std = torch.einsum("nk,nkha->nha", weights, deviation).sqrt_().clamp_(min_std, max_std)
-    keep = ok.view(-1, 1, 1)
-    mean.copy_(torch.where(keep, momentum * mean + (1.0 - momentum) * new_mean, mean))
-    std.copy_(torch.where(keep, new_std, std))
-    return weights, ok
+def _as_checkpoint(ckpt: Any) -> Checkpoint:
+    if not isinstance(ckpt, (str, os.PathLike, Checkpoint)):
+        raise TypeError(f"ckpt must be a checkpoint path or a latentwrap Checkpoint, got "
+                        f"{type(ckpt).__name__}")
+    return ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
 
 
 class MPPIController:
@@ -99,9 +71,18 @@ class MPPIController:
     if every elite of an env is non-finite, that env gets its (finite) plan mean and a
     ``RuntimeWarning`` is issued once.
 
-    Policy guidance (the paper's TCRL-mppi ablation): with ``policy_guidance=True``, about 5% more
-    trajectories (at least 1) are drawn from ``actor`` rolled through the latent model with noise
-    of std ``min_std``, and every score adds ``gamma**horizon * min(q1, q2)(z_H, actor(z_H))``.
+    Policy guidance (the paper's TCRL-mppi ablation): with ``policy_guidance=True``,
+    ``policy_fraction`` (5%) more trajectories than ``population`` (at least 1) are drawn from
+    ``actor`` rolled through the latent model with noise of std ``min_std``, and every score adds
+    ``gamma**horizon * min(q1, q2)(z_H, actor(z_H))``.
+
+    Cheaper plans (iCEM, Pinneri et al., 2020), all off by default: ``noise_beta > 0`` samples
+    temporally correlated noise with spectrum ``1 / f**noise_beta`` along the horizon (each step
+    still of variance 1; see :func:`latentwrap.sampling.coloured_noise`), and ``keep_elites``
+    puts that fraction of each iteration's elites, best first, in place of as many fresh samples
+    in the next iteration, and (with ``reuse``) shifted one step into the next plan's first
+    iteration. Together with a smaller ``population`` and fewer ``iterations`` they make
+    :meth:`from_preset`'s ``"fast"`` and ``"realtime"`` settings.
 
     A batch of observations (from a vector env) is planned in one pass, with one warm start per
     env; :meth:`predict` clears each env's at its ``episode_start``, and a change in the number of
@@ -124,6 +105,12 @@ class MPPIController:
         exploration_noise: Std of the Gaussian added when ``deterministic=False``; ``None`` uses
             the plan's final std.
         policy_guidance: Guide the plan with ``actor`` and ``critic``.
+        noise_beta: Exponent of the sampling noise's spectrum along the horizon, in ``[0, 4]``:
+            0 is white noise (the paper's), 2 the smooth noise iCEM uses.
+        keep_elites: Fraction of the elites (``round(keep_elites * elites)`` sequences) carried
+            into the next iteration and plan, in ``[0, 1]``; 0 keeps none.
+        policy_fraction: Policy samples per ``population`` sample with ``policy_guidance``, in
+            ``(0, 1]``.
         actor: An :class:`~latentwrap.guidance.ActorFn`, ``z -> action`` in ``[-1, 1]``
             (needs ``policy_guidance``); ``None`` uses the checkpoint's DDPG actor.
         critic: A :class:`~latentwrap.guidance.CriticFn`, ``(z, a) -> (q1, q2)`` (needs
@@ -133,8 +120,9 @@ class MPPIController:
 
     Raises:
         TypeError: For an argument of the wrong type.
-        ValueError: For an out-of-range setting, a checkpoint whose action space is not a finite
-            Box, or policy guidance without an actor and a critic.
+        ValueError: For an out-of-range setting (or one overflowing float32), sizes whose planner
+            state would not fit in the device's free memory, a checkpoint whose action space is
+            not a finite Box, or policy guidance without an actor and a critic.
 
     Example:
         >>> import tempfile, gymnasium as gym, numpy as np
@@ -167,6 +155,9 @@ class MPPIController:
         max_std: float = 2.0,
         exploration_noise: float | None = None,
         policy_guidance: bool = False,
+        noise_beta: float = 0.0,
+        keep_elites: float = 0.0,
+        policy_fraction: float = 0.05,
         actor: Callable[[torch.Tensor], torch.Tensor] | None = None,
         critic: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
         | None = None,
@@ -174,50 +165,29 @@ class MPPIController:
         seed: int | None = None,
     ) -> None:
         # Settings.
-        self.horizon = check_int("horizon", horizon, minimum=1)
-        self.population = check_int("population", population, minimum=1)
-        self.elites = check_int("elites", elites, minimum=1)
-        if self.elites > self.population:
-            raise ValueError(
-                f"elites must be <= population, got elites={elites} > population={population}; "
-                "lower elites or raise population"
-            )
-        self.iterations = check_int("iterations", iterations, minimum=1)
-        self.temperature = check_float("temperature", temperature)
-        if self.temperature <= 0:
-            raise ValueError(f"temperature must be > 0, got {temperature}")
-        self.momentum = check_float("momentum", momentum)
-        if not 0.0 <= self.momentum < 1.0:
-            raise ValueError(
-                f"momentum must be in [0, 1), got {momentum}; 1 would never move the mean"
-            )
-        self.gamma = check_float("gamma", gamma)
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-        self.min_std = check_float("min_std", min_std)
-        self.max_std = check_float("max_std", max_std)
-        if self.min_std < 0:
-            raise ValueError(f"min_std must be >= 0, got {min_std}")
-        if self.min_std > self.max_std:
-            raise ValueError(
-                f"min_std must be <= max_std, got min_std={min_std} > max_std={max_std}"
-            )
-        if exploration_noise is not None:
-            exploration_noise = check_float("exploration_noise", exploration_noise)
-            if exploration_noise < 0:
-                raise ValueError(f"exploration_noise must be >= 0 or None, got {exploration_noise}")
-        self.exploration_noise = exploration_noise
-        self.reuse = bool(reuse)
+        settings = check_settings(
+            horizon=horizon, population=population, elites=elites, iterations=iterations,
+            temperature=temperature, momentum=momentum, reuse=reuse, gamma=gamma,
+            min_std=min_std, max_std=max_std, exploration_noise=exploration_noise,
+            policy_guidance=policy_guidance, noise_beta=noise_beta, keep_elites=keep_elites,
+            policy_fraction=policy_fraction,
+        )
+        self.horizon: int = settings["horizon"]
+        self.population: int = settings["population"]
+        self.elites: int = settings["elites"]
+        self.iterations: int = settings["iterations"]
+        self.temperature: float = settings["temperature"]
+        self.momentum: float = settings["momentum"]
+        self.reuse: bool = settings["reuse"]
+        self.gamma: float = settings["gamma"]
+        self.min_std, self.max_std = settings["min_std"], settings["max_std"]
+        self.exploration_noise: float | None = settings["exploration_noise"]
+        self.noise_beta, self.keep_elites = settings["noise_beta"], settings["keep_elites"]
         if seed is not None:
             seed = check_int("seed", seed, minimum=0)
 
         # Checkpoint, encoder, action bounds.
-        if not isinstance(ckpt, (str, os.PathLike, Checkpoint)):
-            raise TypeError(
-                f"ckpt must be a checkpoint path or a latentwrap Checkpoint, got "
-                f"{type(ckpt).__name__}"
-            )
-        self.checkpoint = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
+        self.checkpoint = _as_checkpoint(ckpt)
         self.action_low, self.action_high = recorded_action_bounds(
             self.checkpoint.config.get("action_space"), self.checkpoint.model.action_dim,
             "MPPIController",
@@ -229,27 +199,69 @@ class MPPIController:
         self.action_dim = self.model.action_dim
 
         # Optional policy guidance.
-        self.policy_guidance = bool(policy_guidance)
+        self.policy_guidance: bool = settings["policy_guidance"]
         self.guidance = PolicyGuidance.from_arguments(
             self.checkpoint, self.policy_guidance, actor, critic
         )
         self.actor = self.guidance.actor if self.guidance else None
         self.critic = self.guidance.critic if self.guidance else None
         self.num_policy_samples = (
-            max(1, round(0.05 * self.population)) if self.policy_guidance else 0
+            max(1, round(settings["policy_fraction"] * self.population))
+            if self.policy_guidance else 0
         )
 
         self.generator = torch.Generator(device=self.device)
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(seed)
+        _ = self.generator.seed() if seed is None else self.generator.manual_seed(seed)
         self._discounts = [self.gamma**t for t in range(self.horizon + 1)]
         self._low = torch.as_tensor(self.action_low, device=self.device)
         self._scale = torch.as_tensor((self.action_high - self.action_low) / 2, device=self.device)
         self._warned = False
         self._rollout = BufferedRollout(self.model)
+        self._sampler = ActionSampler(self.noise_beta, self.generator)
+        self._memory = EliteMemory(round(self.keep_elites * self.elites))
         self._allocate(1)
+
+    @classmethod
+    def from_preset(
+        cls, ckpt: str | os.PathLike | Checkpoint, preset: str = "paper", **overrides: Any
+    ) -> MPPIController:
+        """A controller with named settings: ask for speed without setting six numbers.
+
+        ``"paper"`` is the constructor's defaults (population 512, 64 elites, 6 iterations, white
+        noise); ``"fast"`` (128 x 16 x 3) and ``"realtime"`` (64 x 8 x 2) evaluate 8x and 24x
+        fewer model steps per action, with coloured noise (``noise_beta=2``), elite memory
+        (``keep_elites=0.3``) and policy guidance when the checkpoint holds a DDPG actor and
+        critic (table: :data:`latentwrap.planner_settings.PRESETS`). Their sizes are provisional:
+        ``benchmarks/mppi_pareto.py`` measures the return each keeps against ``"paper"``,
+        ``benchmarks/mppi_latency.py`` its ms per action; no return figure is claimed here.
+
+        Args:
+            ckpt: As for :class:`MPPIController`.
+            preset: ``"paper"``, ``"fast"`` or ``"realtime"``.
+            **overrides: Constructor arguments replacing the preset's (``seed``, ``device``...).
+
+        Raises:
+            ValueError: For an unknown preset, or as the constructor does.
+
+        Example:
+            >>> import tempfile, gymnasium as gym
+            >>> from latentwrap import WorldModel, save_checkpoint
+            >>> env = gym.make("Pendulum-v1")
+            >>> model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+            >>> with tempfile.TemporaryDirectory() as d:
+            ...     path = save_checkpoint(d, model, observation_space=env.observation_space,
+            ...                            action_space=env.action_space)
+            ...     planner = MPPIController.from_preset(path, "realtime", seed=0)
+            >>> planner.population, planner.iterations, planner.noise_beta, planner.policy_guidance
+            (64, 2, 2.0, False)
+        """
+        if not isinstance(preset, str) or preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+        checkpoint = _as_checkpoint(ckpt)
+        settings = {**DEFAULTS, **PRESETS[preset]}
+        if settings["policy_guidance"] == "auto":
+            settings["policy_guidance"] = PolicyGuidance.stored(checkpoint) == {"actor", "critic"}
+        return cls(checkpoint, **{**settings, **overrides})
 
     # Construction helpers.
 
@@ -257,13 +269,16 @@ class MPPIController:
         """(Re)allocates the planner state for ``n`` envs, none of which has a plan yet."""
         h, a = self.horizon, self.action_dim
         p = self.population + self.num_policy_samples
+        check_memory(n, p, h, a, self.model, population=self.population,
+                     coloured=self.noise_beta > 0, guided=self.guidance is not None,
+                     device=self.device)
         kw = {"device": self.device, "dtype": torch.float32}
         self.num_envs = n
         self._mean = torch.zeros(n, h, a, **kw)
         self._std = torch.full((n, h, a), self.max_std, **kw)
         self._has_plan = torch.zeros(n, dtype=torch.bool, device=self.device)
-        self._noise = torch.empty(n, self.population, h, a, **kw)
         self._actions = torch.empty(n, p, h, a, **kw)
+        self._memory.allocate(n, h, a, self.device)
         self._rows = torch.arange(n, device=self.device).unsqueeze(1)
 
     # Public API.
@@ -321,6 +336,7 @@ class MPPIController:
         return self.act(obs, deterministic=deterministic)
 
     def _act(self, obs: Any, episode_start: Any, deterministic: bool) -> np.ndarray:
+        deterministic = check_bool("deterministic", deterministic)
         batched = self.spec.is_batched(obs)
         z = self.encoder.encode_tensor(obs, batched=batched)
         if not batched:
@@ -359,11 +375,10 @@ class MPPIController:
             )
 
         for _ in range(self.iterations):
-            # Sample around the current mean.
-            torch.randn(self._noise.shape, generator=self.generator, out=self._noise)
+            # Sample around the current mean; the kept elites replace the last samples.
             sampled = actions[:, :population]
-            torch.addcmul(self._mean.unsqueeze(1), self._std.unsqueeze(1), self._noise, out=sampled)
-            sampled.clamp_(-1.0, 1.0)
+            self._sampler.sample(self._mean, self._std, sampled)
+            self._memory.insert(sampled)
             # Roll out and score.
             returns = self._returns(z, actions)
             if policy_bad is not None:
@@ -371,6 +386,7 @@ class MPPIController:
             # Elites, softmax weights, new mean/std.
             elite_returns, elite_idx = returns.topk(self.elites, dim=1)
             elite_actions = actions[self._rows, elite_idx]
+            self._memory.store(elite_actions)
             weights, ok = _refit(
                 self._mean, self._std, elite_actions, elite_returns,
                 temperature=self.temperature, momentum=self.momentum,
@@ -403,6 +419,7 @@ class MPPIController:
         else:
             self._mean.zero_()
         self._std.fill_(self.max_std)
+        self._memory.shift(self._has_plan if self.reuse else None)
 
     def _returns(self, z0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Discounted predicted returns ``(N, P)`` of action sequences ``(N, P, H, A)``.
@@ -427,6 +444,5 @@ class MPPIController:
                 "MPPIController: the world model predicted only non-finite returns (NaN/inf) for "
                 "at least one env; acting with the plan mean instead (warned once). The "
                 "checkpoint's reward or dynamics head is likely broken.",
-                RuntimeWarning,
-                stacklevel=4,
+                RuntimeWarning, stacklevel=4,
             )

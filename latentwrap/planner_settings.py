@@ -1,0 +1,185 @@
+"""The MPPI planner's settings: their checks, the memory a plan needs, and the named presets.
+
+:func:`check_settings` validates every number and flag :class:`~latentwrap.mppi.MPPIController`
+takes; :func:`check_memory` refuses sizes whose planner state cannot fit where it would be
+allocated, before any of it is; :data:`PRESETS` names settings by what they cost.
+
+Example:
+    >>> check_settings(**{**DEFAULTS, "temperature": 1e39})
+    Traceback (most recent call last):
+    ...
+    ValueError: temperature must be at most 3.4028234663852886e+38 (float32's largest), got 1e+39
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from latentwrap.validation import check_bool, check_float, check_int
+
+__all__ = ["DEFAULTS", "PRESETS", "check_memory", "check_settings", "memory_estimate",
+           "memory_limit"]
+
+#: The paper's settings (TCRL-dynamics): what MPPIController uses for what it is not given.
+DEFAULTS: dict[str, Any] = {
+    "horizon": 12, "population": 512, "elites": 64, "iterations": 6, "temperature": 0.5,
+    "momentum": 0.1, "reuse": True, "gamma": 0.99, "min_std": 0.1, "max_std": 2.0,
+    "exploration_noise": None, "policy_guidance": False, "noise_beta": 0.0, "keep_elites": 0.0,
+    "policy_fraction": 0.05,
+}
+
+#: Named settings, cheapest last, each what it changes from :data:`DEFAULTS`:
+#:
+#: ============  ==========  ======  ==========  ==========  ===========  ==========
+#: preset        population  elites  iterations  noise_beta  keep_elites  guidance
+#: ============  ==========  ======  ==========  ==========  ===========  ==========
+#: ``paper``     512         64      6           0 (white)   0            off
+#: ``fast``      128         16      3           2           0.3          if stored
+#: ``realtime``  64          8       2           2           0.3          if stored
+#: ============  ==========  ======  ==========  ==========  ===========  ==========
+#:
+#: ``"policy_guidance": "auto"`` ("if stored") guides the plan when the checkpoint holds a DDPG
+#: actor and critic. The cheaper presets' sizes are provisional: the return each keeps against
+#: ``"paper"`` is measured by ``benchmarks/mppi_pareto.py`` and their latency by
+#: ``benchmarks/mppi_latency.py``; no return figure is claimed for them here.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "fast": {"population": 128, "elites": 16, "iterations": 3, "noise_beta": 2.0,
+             "keep_elites": 0.3, "policy_guidance": "auto"},
+    "realtime": {"population": 64, "elites": 8, "iterations": 2, "noise_beta": 2.0,
+                 "keep_elites": 0.3, "policy_guidance": "auto"},
+}
+
+_FLOAT32_MAX = float(torch.finfo(torch.float32).max)
+#: The largest noise exponent: beyond it a sampled sequence is close to a constant.
+MAX_NOISE_BETA = 4.0
+
+
+def _check_range(name: str, value: Any, low: float, high: float, *, low_open: bool = False,
+                 high_open: bool = False, why: str = "") -> float:
+    """``value`` as a finite float in the interval, whose float32 value is finite too."""
+    value = check_float(name, value)
+    if abs(value) > _FLOAT32_MAX:
+        raise ValueError(f"{name} must be at most {_FLOAT32_MAX} (float32's largest), got {value}")
+    below = value <= low if low_open else value < low
+    above = value >= high if high_open else value > high
+    if below or above:
+        interval = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        if high == math.inf:
+            interval = f"> {low:g}" if low_open else f">= {low:g}"
+        raise ValueError(f"{name} must be {interval}, got {value}{why}")
+    return value
+
+
+def check_settings(**values: Any) -> dict[str, Any]:
+    """Checks the planner's settings (the keys of :data:`DEFAULTS`, all given).
+
+    Returns:
+        The same keys, each converted to a plain ``int``/``float``/``bool`` (or ``None``).
+
+    Raises:
+        TypeError: For a setting of the wrong type (a float for an int, an int for a flag...).
+        ValueError: For a setting out of its range, non-finite, or finite but overflowing
+            float32 where the planner computes with it.
+    """
+    out: dict[str, Any] = {}
+    for name in ("horizon", "population", "elites", "iterations"):
+        out[name] = check_int(name, values[name], minimum=1)
+    if out["elites"] > out["population"]:
+        raise ValueError(
+            f"elites must be <= population, got elites={out['elites']} > "
+            f"population={out['population']}; lower elites or raise population"
+        )
+    inf = math.inf
+    out["temperature"] = _check_range("temperature", values["temperature"], 0.0, inf,
+                                      low_open=True)
+    out["momentum"] = _check_range("momentum", values["momentum"], 0.0, 1.0, high_open=True,
+                                   why="; 1 would never move the mean")
+    out["gamma"] = _check_range("gamma", values["gamma"], 0.0, 1.0, low_open=True)
+    out["min_std"] = _check_range("min_std", values["min_std"], 0.0, inf)
+    out["max_std"] = _check_range("max_std", values["max_std"], 0.0, inf, low_open=True,
+                                  why="; with 0 every sample would be the mean")
+    if out["min_std"] > out["max_std"]:
+        raise ValueError(f"min_std must be <= max_std, got min_std={out['min_std']} > "
+                         f"max_std={out['max_std']}")
+    noise = values["exploration_noise"]
+    if noise is not None:
+        noise = _check_range("exploration_noise", noise, 0.0, inf,
+                             why="; pass None to use the plan's final std")
+    out["exploration_noise"] = noise
+    out["noise_beta"] = _check_range("noise_beta", values["noise_beta"], 0.0, MAX_NOISE_BETA,
+                                     why=" (0 is white noise, 2 the usual coloured noise)")
+    out["keep_elites"] = _check_range("keep_elites", values["keep_elites"], 0.0, 1.0,
+                                      why=" (the fraction of the elites kept)")
+    out["policy_fraction"] = _check_range("policy_fraction", values["policy_fraction"], 0.0, 1.0,
+                                          low_open=True)
+    for name in ("reuse", "policy_guidance"):
+        out[name] = check_bool(name, values[name])
+    kept = round(out["keep_elites"] * out["elites"])
+    if kept >= out["population"]:
+        raise ValueError(
+            f"keep_elites={out['keep_elites']} keeps {kept} of {out['elites']} elites, which "
+            f"leaves no fresh sample in a population of {out['population']}; lower keep_elites "
+            "or raise population"
+        )
+    return out
+
+
+def _widths(net: torch.nn.Module) -> list[int]:
+    return [m.out_features for m in net.modules() if isinstance(m, torch.nn.Linear)]
+
+
+def memory_estimate(n: int, rows: int, horizon: int, action_dim: int, model: Any, *,
+                    population: int, coloured: bool, guided: bool) -> int:
+    """Bytes the planner's state and one rollout need for ``n`` envs, float32.
+
+    ``rows`` sequences per env are rolled out (``population`` of them sampled from noise); per
+    row the rollout holds the ``(z, a)`` input, the latent, every hidden layer of the dynamics and
+    reward heads and a scratch buffer as wide as the widest, per env and step the sequences
+    themselves (sampled, noise, coloured noise's spectrum). A lower bound of what a plan needs.
+    """
+    latent = model.latent_dim
+    hidden = _widths(model.dynamics)[:-1] + _widths(model.reward_head)[:-1]
+    widest = max(hidden, default=latent)
+    per_row = 2 * latent + action_dim + 2 + sum(hidden) + widest
+    if guided:  # the critic's pass over the last latents, about two hidden layers wide
+        per_row += latent + 2 * widest
+    sequences = (rows + population * (4 if coloured else 1)) * horizon * action_dim
+    return 4 * n * (rows * per_row + sequences)
+
+
+def memory_limit(device: torch.device) -> tuple[int, str]:
+    """Bytes free for the planner on ``device``, and what that figure is, for the message."""
+    if device.type == "cuda":
+        free, _ = torch.cuda.mem_get_info(device)
+        return int(free), f"{device} has free"
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024, "this machine has available"
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "this machine has"
+    except (ValueError, OSError, AttributeError):
+        return 2**63 - 1, "(unknown)"
+
+
+def check_memory(n: int, rows: int, horizon: int, action_dim: int, model: Any, *,
+                 population: int, coloured: bool, guided: bool, device: torch.device) -> None:
+    """Raises ``ValueError`` when :func:`memory_estimate` exceeds :func:`memory_limit`."""
+    need = memory_estimate(n, rows, horizon, action_dim, model, population=population,
+                           coloured=coloured, guided=guided)
+    limit, where = memory_limit(device)
+    if need > limit:
+        raise ValueError(
+            f"planning {n} env(s) x {rows} sequences (population {population}) x horizon "
+            f"{horizon} through a latent of {model.latent_dim} needs about {need / 2**30:.2f} GiB, "
+            f"more than the {limit / 2**30:.2f} GiB {where}; lower population or horizon, or "
+            "plan fewer envs at once"
+        )
