@@ -27,7 +27,7 @@ from latentwrap.policy import load_policy
 from pretrain.config import Config
 from pretrain.trainer import Trainer
 
-SHIPPED = "checkpoints/cartpole-swingup"
+SHIPPED = "cartpole-swingup"
 #: What a previous run of this script leaves in ``--out``; replaced on the next run.
 RUN_FILES = ("config.json", "eval.csv", "losses.csv", "episodes.csv", "latentwrap.safetensors",
              "resume.safetensors", "provenance.json", "tb")

@@ -1,6 +1,6 @@
 """How often the actor loss's smoothed actions fall past the action bound.
 
-    python experiments/bound_crossing.py checkpoints/cartpole-swingup --episodes 2 --threads 1
+    python experiments/bound_crossing.py cartpole-swingup --episodes 2 --threads 1
 
 The actor update scores ``a = pi(z) + clip(N(0, std^2), -std_clip, std_clip)``, clamped to
 ``[-1, 1]``. With a hard clamp, a sample past the bound in a dimension passes no gradient to that

@@ -1,6 +1,6 @@
 """Linear probe: how much of the raw state a checkpoint's latent keeps.
 
-    python experiments/latent_probe.py --ckpt checkpoints/cartpole-swingup
+    python experiments/latent_probe.py --ckpt cartpole-swingup
 
 Collects observations from the checkpoint's own env (``make_env_from_checkpoint``), half the
 episodes with uniform random actions and half with the checkpoint's DDPG actor plus exploration

@@ -52,8 +52,10 @@ from safetensors.torch import save_file
 
 from latentwrap._version import __version__
 from latentwrap.actions import require_box_actions
+from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
 from latentwrap.observation import ObservationSpec
+from latentwrap.zoo import resolve_name
 
 __all__ = [
     "Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
@@ -65,10 +67,6 @@ FILENAME = "latentwrap.safetensors"
 STORAGE_DTYPES = ("float32", "bfloat16")
 """How :func:`save_checkpoint` can store floating tensors."""
 _REQUIRED = ("format_version", "model", "observation", "action_space", "env", "pixels", "training")
-
-
-class CheckpointError(ValueError):
-    """A file that is not a readable latentwrap checkpoint."""
 
 
 @dataclass
@@ -316,6 +314,7 @@ def load_checkpoint(
         CheckpointError: If the file is not a readable latentwrap checkpoint (empty, truncated,
             pickle, missing config fields, newer format), with the file and the problem named.
     """
+    path = resolve_name(path)
     file = _resolve_file(path)
     if not file.is_file():
         looked = "" if Path(path) == file else f" (looked for {file})"

@@ -26,7 +26,7 @@ def run_example(script: str, *args: str, timeout: int = 180) -> str:
 def test_quickstart(tmp_path) -> None:
     # the shipped checkpoint first, then a tiny Pendulum pretrain into --out
     out = run_example("quickstart.py", "--out", str(tmp_path / "ckpt"))
-    assert "checkpoint checkpoints/cartpole-swingup: dm_control/cartpole-swingup-v0" in out
+    assert "checkpoint cartpole-swingup: dm_control/cartpole-swingup-v0" in out
     assert "latent observation space: Box(-inf, inf, (50,), float32)" in out
     returns = re.search(r"DDPG actor on latents, 1 episode\(s\): return (-?[\d.]+)\s+"
                         r"random actions: (-?[\d.]+)", out)

@@ -1,0 +1,388 @@
+"""The zoo's files and cards: add a latent to the package, and write every card from results.
+
+    python benchmarks/zoo_cards.py add cheetah-run results/zoo/cheetah-run/ddpg-seed1
+    python benchmarks/zoo_cards.py cards
+
+``add NAME RUN_DIR`` stores the run's checkpoint (``RUN_DIR/latentwrap.safetensors``, or
+``--ckpt``) in bf16 as ``latentwrap/latents/NAME.safetensors`` and records it in
+``latentwrap/latents/index.json`` (file, SHA-256, env, env steps, the run it came from, the seeds
+run for it).
+
+``cards`` reads only committed files and rewrites, for every zoo entry, ``docs/zoo/NAME.md`` and
+``docs/zoo/NAME.png``, the figures in ``index.json`` (what ``python -m latentwrap zoo`` prints),
+``docs/zoo.md`` and the README's zoo table, so running it again reproduces them:
+
+- pretraining: ``<run>/eval.csv`` and ``<run>/provenance.json`` (``benchmarks/learning.py``),
+  beside the authors' per-seed evaluations in ``results/authors/tcrl.csv``;
+- the model: ``results/zoo/NAME/openloop.csv`` (``benchmarks/zoo_measure.py --what openloop``);
+- for agents: ``results/zoo/NAME/sac.csv`` / ``sac.json`` (``--what sac``, or the entry's ``sac``
+  path) and ``results/random/<task>-repeat<R>.json`` (``--what random``);
+- the cost: ``results/zoo/NAME/cost.json`` (``--what cost``).
+
+A section whose file is missing says so and names the command that makes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+LATENTS = ROOT / "latentwrap" / "latents"
+INDEX = LATENTS / "index.json"
+CARDS = ROOT / "docs" / "zoo"
+AUTHORS = ROOT / "results" / "authors" / "tcrl.csv"
+STORAGE = """## Storage
+
+Each latent is one model-only checkpoint (`latentwrap/latents/<name>.safetensors`): the world
+model (encoder, momentum encoder, dynamics, reward) and the DDPG actor and critic that policy
+guidance uses; no optimiser state and no replay buffer. Tensors are stored in bf16, about 4 MB a
+file instead of 8 MB; `load_checkpoint` gives them back as float32 with exactly the stored values.
+`latentwrap/latents/index.json` records each file's SHA-256: a missing or damaged file raises
+`CheckpointError` naming the file and how to reinstall. The actors act the same from either
+storage: on the same 5 seeded starts, `python experiments/checkpoint_precision.py FP32_DIR
+BF16_DIR --episodes 5 --threads 1` gave mean returns 767.1 (float32) and 767.0 (bf16) on
+cartpole-swingup's 65k checkpoint, and 800.2 and 798.0 on reacher-easy's 38k checkpoint
+(`results/precision/checkpoint-bf16-*.txt`, with machine and revision).
+
+A run becomes a zoo latent with
+`python benchmarks/zoo_cards.py add NAME results/zoo/NAME/ddpg-seed1`, its measurements with
+`python benchmarks/zoo_measure.py NAME --what openloop cost sac random`, and every card with
+`python benchmarks/zoo_cards.py cards`.
+"""
+MARGIN = 50.0
+"""Return difference (5% of a DMC task's 1000) beyond which SAC on the latent wins or loses."""
+
+
+def read_index() -> dict[str, Any]:
+    return json.loads(INDEX.read_text()) if INDEX.exists() else {"format": 1, "latents": {}}
+
+
+def write_index(index: dict[str, Any]) -> None:
+    index["latents"] = dict(sorted(index["latents"].items()))
+    INDEX.write_text(json.dumps(index, indent=2) + "\n")
+
+
+def task_of(env_id: str) -> str:
+    """``"dm_control/cheetah-run-v0"`` -> ``"cheetah-run"``."""
+    return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
+def add(name: str, run: Path, ckpt: Path | None, seeds_run: list[int] | None) -> None:
+    """Stores the checkpoint in the package (bf16) and records it in the index."""
+    from latentwrap import load_checkpoint
+
+    checkpoint = load_checkpoint(ckpt or run)
+    file = checkpoint.save(LATENTS / f"{name}.safetensors", storage_dtype="bfloat16")
+    training = checkpoint.config["training"]
+    index = read_index()
+    record = index["latents"].get(name, {})
+    record.update({
+        "file": file.name, "sha256": hashlib.sha256(file.read_bytes()).hexdigest(),
+        "bytes": file.stat().st_size, "env_id": checkpoint.config["env"]["id"],
+        "action_repeat": checkpoint.action_repeat, "env_steps": int(training["env_steps"]),
+        "eval_return": training.get("eval_return"), "seed": training.get("seed"),
+        "mode": training.get("mode"), "run": run.resolve().relative_to(ROOT).as_posix(),
+        "seeds_run": seeds_run or [training.get("seed")],
+    })
+    index["latents"][name] = record
+    write_index(index)
+    print(f"{file.relative_to(ROOT)}: {record['bytes'] / 1e6:.1f} MB, {record['env_steps']} env "
+          f"steps, eval return {record['eval_return']}")
+
+
+# ------------------------------------------------------------------------------------ reading
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def eval_curve(run: Path) -> dict[int, float]:
+    return {int(r["env_step"]): float(r["eval_return"]) for r in read_csv(run / "eval.csv")}
+
+
+def authors_curve(task: str) -> dict[int, list[float]]:
+    """``{env_step: [return of each seed]}`` from the authors' results."""
+    curve: dict[int, list[float]] = {}
+    for r in read_csv(AUTHORS):
+        if r["task"] == task:
+            curve.setdefault(int(r["env_step"]), []).append(float(r["eval_return"]))
+    return curve
+
+
+def nearest(curve: dict[int, Any], step: int) -> int | None:
+    return min(curve, key=lambda s: abs(s - step)) if curve else None
+
+
+def load_json(path: Path) -> dict[str, Any] | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def sac_curves(path: Path) -> dict[str, dict[int, list[float]]]:
+    curves: dict[str, dict[int, list[float]]] = {}
+    for r in read_csv(path):
+        curves.setdefault(r["variant"], {}).setdefault(int(r["env_step"]), []).append(
+            float(r["eval_return"]))
+    return curves
+
+
+def verdict(raw: dict[str, float], latent: dict[str, float]) -> str:
+    """Wins / ties / loses: both the final return and the mean over evaluations must differ by
+    more than :data:`MARGIN` in the same direction.
+
+    Example:
+        >>> verdict({"final_mean": 100, "curve_mean": 80}, {"final_mean": 900, "curve_mean": 600})
+        'wins'
+        >>> verdict({"final_mean": 739, "curve_mean": 431}, {"final_mean": 735, "curve_mean": 461})
+        'ties'
+    """
+    gaps = [latent[k] - raw[k] for k in ("final_mean", "curve_mean")]
+    if all(g > MARGIN for g in gaps):
+        return "wins"
+    if all(g < -MARGIN for g in gaps):
+        return "loses"
+    return "ties"
+
+
+# ------------------------------------------------------------------------------------ writing
+
+
+def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any]:
+    """Writes ``NAME.md`` and ``NAME.png`` into ``cards_dir``; returns the figures for the
+    index."""
+    task, figures = task_of(e["env_id"]), {}
+    results = ROOT / "results" / "zoo" / name
+    run = ROOT / e["run"]
+    ours, authors = eval_curve(run), authors_curve(task)
+    steps = e["env_steps"]
+    at = max((s for s in ours if s <= steps + steps // 100), default=None)
+    lines = [f"# {name}", "",
+             f"A TCRL latent for `{e['env_id']}` (action repeat {e['action_repeat']}), "
+             f"{e['env_steps']:,} env steps of pretraining. Load it by name:", "",
+             "```python", "from latentwrap import LatentObservationWrapper, "
+             "make_env_from_checkpoint", "",
+             f'env = LatentObservationWrapper(make_env_from_checkpoint("{name}"), "{name}")',
+             "```", "", f"![{name}]({name}.png)", "", "## Pretraining", ""]
+    prov = (load_json(run / "provenance.json") or {}).get("segments", [])
+    wall = sum(s.get("wall_time_s", 0.0) for s in prov)
+    machines = sorted({s["machine"] for s in prov})
+    revisions = ", ".join(s["git_revision"] for s in prov)
+    lines += [f"TCRL with its own DDPG agent (`--mode {e.get('mode') or 'ddpg'}`), seed "
+              f"{e.get('seed')}: `{prov[0]['command'] if prov else '?'}` at git revision "
+              f"{revisions}, {wall / 3600:.1f} h of wall time on {', '.join(machines)} "
+              f"({len(prov)} segment{'s' * (len(prov) != 1)}). Evaluation: the greedy actor, 10 "
+              "episodes. The authors' code: the per-seed evaluations in `results/authors/tcrl.csv` "
+              "(5 seeds).", ""]
+    if steps < max(ours):
+        lines += [f"The shipped checkpoint was taken at {steps:,} env steps; its last evaluation "
+                  f"before that was {e.get('eval_return'):.1f}.", ""]
+    if len(e.get("seeds_run", [])) > 1:
+        lines += [f"Seeds run for this latent: {e['seeds_run']}; see the runs beside `{e['run']}` "
+                  "for each one's curve. The better one ships.", ""]
+    lines += ["| env step | this run | authors' mean (min-max) at env step |",
+              "| --- | --- | --- |"]
+    for s in sorted(ours):
+        a = nearest(authors, s)
+        ref = "" if a is None or abs(a - s) > 5000 else (
+            f"{sum(authors[a]) / len(authors[a]):.1f} ({min(authors[a]):.0f}-"
+            f"{max(authors[a]):.0f}) at {a // 1000}k")
+        lines.append(f"| {s:,} | {ours[s]:.1f} | {ref} |")
+    figures["eval_return"] = None if at is None else round(ours[at], 1)
+    a = nearest(authors, at or steps)
+    figures["authors_mean"] = None if a is None else round(sum(authors[a]) / len(authors[a]), 1)
+    figures["authors_step"] = a
+    lines += [""]
+
+    lines += ["## The model: open-loop prediction", ""]
+    openloop = results / "openloop.csv"
+    if openloop.exists():
+        rows, meta = read_csv(openloop), load_json(results / "openloop.json") or {}
+        lines += [f"From a start every {meta.get('stride')} agent steps of {meta.get('episodes')} "
+                  "fresh episodes per policy, the latent rolled through the dynamics on the "
+                  "actions taken, against the momentum encoder's latent of what was seen (cosine, "
+                  "1 is perfect) and the reward received (absolute error). "
+                  f"`{meta.get('command')}` at {meta.get('git_revision')} on "
+                  f"{meta.get('machine')}.", "",
+                  "| horizon | cosine, own actor | reward error, own actor | cosine, random "
+                  "actions | reward error, random actions |", "| --- | --- | --- | --- | --- |"]
+        by = {(r["policy"], int(r["horizon"])): r for r in rows}
+        for h in (1, 2, 5, 10, 20, 30, 50):
+            cells = []
+            for policy in ("actor", "random"):
+                r = by.get((policy, h))
+                cells += ["-", "-"] if r is None else [
+                    f"{float(r['cosine_mean']):.3f}", f"{float(r['reward_error_mean']):.3f}"]
+            if any(c != "-" for c in cells):
+                lines.append(f"| {h} | " + " | ".join(cells) + " |")
+    else:
+        lines.append(f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what "
+                     "openloop`.")
+    lines += [""]
+
+    lines += ["## For agents: SB3 SAC on raw states and on this latent", ""]
+    sac_csv = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
+    sac = load_json(sac_csv.with_suffix(".json"))
+    random = load_json(ROOT / "results" / "random" / f"{task}-repeat{e['action_repeat']}.json")
+    random_text = "not measured yet" if random is None else f"{random['mean']:.1f}"
+    if sac and "summary" in sac and {"raw", "latent"} <= set(sac["summary"]):
+        raw, lat = sac["summary"]["raw"], sac["summary"]["latent"]
+        figures["sac_raw"], figures["sac_latent"] = round(raw["final_mean"], 1), round(
+            lat["final_mean"], 1)
+        lines += [f"SB3 `SAC(\"MlpPolicy\", env)` with its defaults, {sac['env_steps']:,} env "
+                  f"steps, seeds {sac['seeds']}, evaluated every {sac['eval_every']:,} on the same "
+                  f"{sac['eval_episodes']} seeded starts: `{sac['command']}` at "
+                  f"{sac['git_revision']} on {sac['machine']}.", "",
+                  "| observations | final return (mean +/- std over seeds) | mean over "
+                  "evaluations |", "| --- | --- | --- |",
+                  f"| raw states | {raw['final_mean']:.1f} +/- {raw['final_std']:.1f} | "
+                  f"{raw['curve_mean']:.1f} |",
+                  f"| this latent | {lat['final_mean']:.1f} +/- {lat['final_std']:.1f} | "
+                  f"{lat['curve_mean']:.1f} |",
+                  f"| random actions | {random_text} | |", ""]
+        word = verdict(raw, lat)
+        sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
+        lines += ["## What it means", "",
+                  f"At {sac['env_steps'] // 1000}k env steps, SAC on this latent {sentence} SAC "
+                  f"on raw states (final {lat['final_mean']:.0f} against {raw['final_mean']:.0f}, "
+                  f"{lat['curve_mean']:.0f} against {raw['curve_mean']:.0f} over the "
+                  f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie).", ""]
+    else:
+        figures["sac_raw"] = figures["sac_latent"] = None
+        lines += [f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what sac "
+                  f"random`. Random actions: {random_text}.", "", "## What it means", "",
+                  "Not known yet: the SAC comparison above has not run.", ""]
+
+    lines += ["## The cost", ""]
+    cost = load_json(results / "cost.json")
+    if cost:
+        lines += [f"The wrapper adds {cost['added_ms_per_step']:.3f} ms to each env step "
+                  f"({cost['raw_ms_per_step']:.3f} ms raw, {cost['wrapped_ms_per_step']:.3f} ms "
+                  f"wrapped; best of 3 runs of {cost['steps']} random steps, {cost['threads']} "
+                  f"thread, load average {cost.get('load_average_at_start', '?')} at the start): "
+                  f"`{cost['command']}` at {cost['git_revision']} on {cost['machine']}.", ""]
+    else:
+        lines += [f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what cost`.", ""]
+    lines += ["Written by `python benchmarks/zoo_cards.py cards` from the files named above."]
+    cards_dir.mkdir(parents=True, exist_ok=True)
+    (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
+    plot(cards_dir / f"{name}.png", ours, authors, sac_csv if sac else None, random, openloop,
+         steps)
+    return figures
+
+
+def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
+         sac_csv: Path | None, random: dict[str, Any] | None, openloop: Path, shipped: int) -> None:
+    """The card's figure: pretraining beside the authors, SAC raw and latent, open-loop cosine."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    ax = axes[0]
+    if authors:
+        xs = sorted(authors)
+        ax.fill_between(xs, [min(authors[s]) for s in xs], [max(authors[s]) for s in xs],
+                        alpha=0.2, color="gray", label="authors' min-max")
+        ax.plot(xs, [sum(authors[s]) / len(authors[s]) for s in xs], color="gray",
+                label="authors' mean")
+    ax.plot(sorted(ours), [ours[s] for s in sorted(ours)], marker="o", label="this latent's run")
+    ax.axvline(shipped, color="k", ls=":", lw=1, label="shipped checkpoint")
+    ax.set(title="pretraining (TCRL, DDPG)", xlabel="env steps", ylabel="eval return")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    if sac_csv is not None and sac_csv.exists():
+        for variant, curve in sac_curves(sac_csv).items():
+            xs = sorted(curve)
+            ax.plot(xs, [sum(curve[s]) / len(curve[s]) for s in xs], marker=".",
+                    label=f"SAC on {'raw states' if variant == 'raw' else 'the latent'}")
+        if random:
+            ax.axhline(random["mean"], color="gray", ls="--", label="random actions")
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "not measured yet", ha="center", transform=ax.transAxes)
+    ax.set(title="SB3 SAC, mean of seeds", xlabel="env steps", ylabel="eval return")
+    ax = axes[2]
+    if openloop.exists():
+        rows = read_csv(openloop)
+        for policy in ("actor", "random"):
+            pts = [(int(r["horizon"]), float(r["cosine_mean"])) for r in rows
+                   if r["policy"] == policy]
+            if pts:
+                label = "own actor" if policy == "actor" else "random"
+                ax.plot(*zip(*pts, strict=True), label=label)
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "not measured yet", ha="center", transform=ax.transAxes)
+    ax.set(title="open-loop latent cosine", xlabel="horizon (agent steps)", ylabel="cosine")
+    fig.suptitle(out.stem)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
+def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") -> dict[str, Any]:
+    """Writes every card into ``docs/zoo/``, ``docs/zoo.md`` and the README's table (``readme``
+    ``None``: not the README, and not ``index.json`` either); returns the updated index."""
+    index = read_index()
+    for name, e in index["latents"].items():
+        e.update(card(name, e, docs / "zoo"))
+        print(f"{docs.name}/zoo/{name}.md")
+    if readme is None:
+        return index
+    write_index(index)
+    table = zoo_table()
+    (docs / "zoo.md").write_text(
+        "# The latent zoo\n\nPretrained TCRL latents shipped inside the package: pass the name "
+        "wherever a checkpoint path is accepted, e.g. `LatentObservationWrapper(env, "
+        "\"cheetah-run\")`. `python -m latentwrap zoo` prints this table. TCRL return: the "
+        "pretraining run's evaluation at the shipped checkpoint; the authors' mean: their 5 seeds "
+        "at the nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, final return, "
+        "mean of 2 seeds, on raw states / on the latent. Each name links its card.\n\n"
+        + table + "\n\nWritten by `python benchmarks/zoo_cards.py cards`.\n\n" + STORAGE)
+    text = readme.read_text()
+    block = f"<!-- zoo-table -->\n{table}\n<!-- /zoo-table -->"
+    new = re.sub(r"<!-- zoo-table -->.*?<!-- /zoo-table -->", lambda _: block, text, flags=re.S)
+    readme.write_text(new.replace("](zoo/", "](docs/zoo/"))
+    print("docs/zoo.md, README.md")
+    return index
+
+
+def zoo_table() -> str:
+    """The table of :mod:`latentwrap.zoo` with each name linked to its card."""
+    from latentwrap import zoo
+
+    zoo._index.cache_clear()
+    head, rule, *rows = zoo.table().splitlines()
+    rows = [re.sub(r"^\| ([\w-]+) \|", lambda m: f"| [{m[1]}](zoo/{m[1]}.md) |", r) for r in rows]
+    return "\n".join([head, rule, *rows])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    a = sub.add_parser("add", help="store a run's checkpoint in the package")
+    a.add_argument("name")
+    a.add_argument("run", type=Path, help="the run directory (benchmarks/learning.py)")
+    a.add_argument("--ckpt", type=Path, help="checkpoint, if not the run's own")
+    a.add_argument("--seeds-run", type=int, nargs="+", help="every seed run for this latent")
+    sub.add_parser("cards", help="write every card, docs/zoo.md and the README table")
+    args = p.parse_args(argv)
+    if args.command == "add":
+        add(args.name, args.run, args.ckpt, args.seeds_run)
+    else:
+        cards()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

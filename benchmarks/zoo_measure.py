@@ -1,0 +1,205 @@
+"""The measurements behind a zoo latent's card, written to ``results/zoo/<name>/``.
+
+    python benchmarks/zoo_measure.py cartpole-swingup --what openloop cost
+    python benchmarks/zoo_measure.py cartpole-swingup --what sac random   # hours: SAC runs
+
+``NAME`` is a zoo name (or ``--ckpt PATH`` for a checkpoint not yet in the zoo). What each part
+writes, with its provenance (command, git revision, CPU model, torch version, threads):
+
+- ``openloop``: ``openloop.csv``, the model's open-loop prediction error by horizon on fresh
+  episodes (reset seeds 10000 + i, never an evaluation start), under the checkpoint's own DDPG
+  actor and under uniform random actions: from a start every ``--stride`` agent steps, the latent
+  is rolled ``--horizon`` steps through the dynamics on the actions taken, and at each horizon
+  ``h`` the prediction is compared with the momentum encoder's latent of the observation seen
+  (cosine similarity, the training target) and the predicted reward with the reward received
+  (absolute error); ``openloop.json`` holds the provenance;
+- ``cost``: ``cost.json``, the time per env step of the raw env and of the same env wrapped in
+  ``LatentObservationWrapper`` (random actions, one thread, ``--cost-steps`` steps, best of 3);
+- ``sac``: ``sac.csv`` / ``sac.json`` from ``benchmarks/sac_comparison.py`` (SB3 SAC defaults on
+  raw states and on the latent, 50k env steps, seeds 1 and 2, evaluated every 5k);
+- ``random``: ``results/random/<task>-repeat<R>.json`` from ``benchmarks/random_baseline.py``.
+
+``python benchmarks/zoo_cards.py`` turns these files into the cards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from provenance import cpu_model, git_revision, load_average
+
+from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
+from latentwrap.encoder import LatentEncoder
+from latentwrap.policy import load_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+PARTS = ("openloop", "cost", "sac", "random")
+
+
+def provenance(threads: int) -> dict[str, Any]:
+    """The facts every output of this script records."""
+    return {"command": " ".join(["python", "benchmarks/zoo_measure.py", *sys.argv[1:]]),
+            "git_revision": git_revision(), "machine": cpu_model(), "threads": threads,
+            "torch": torch.__version__, "load_average_at_start": load_average(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def episode(ckpt: Any, policy: str, seed: int) -> tuple[list[Any], np.ndarray, np.ndarray]:
+    """One episode's observations ``o_0..o_T``, model actions in ``[-1, 1]`` and rewards."""
+    env = make_env_from_checkpoint(ckpt)
+    encode = LatentEncoder(ckpt, device="cpu")
+    actor = load_policy(ckpt)[0] if policy == "actor" else None
+    rng = np.random.default_rng(seed)
+    low, high = ckpt.action_low, ckpt.action_high
+    obs, _ = env.reset(seed=seed)
+    observations, actions, rewards = [obs], [], []
+    while True:
+        if actor is None:
+            a = rng.uniform(-1.0, 1.0, size=low.shape).astype(np.float32)
+        else:
+            with torch.no_grad():
+                a = actor(encode.encode_tensor(obs).unsqueeze(0))[0].numpy()
+        obs, reward, terminated, truncated, _ = env.step(low + (a + 1.0) * 0.5 * (high - low))
+        observations.append(obs)
+        actions.append(a)
+        rewards.append(float(reward))
+        if terminated or truncated:
+            break
+    env.close()
+    return observations, np.stack(actions), np.asarray(rewards, dtype=np.float32)
+
+
+def openloop_errors(ckpt: Any, policy: str, *, episodes: int, horizon: int,
+                    stride: int) -> dict[str, np.ndarray]:
+    """Per-horizon mean/std of the latent cosine and reward error, over all starts."""
+    online = LatentEncoder(ckpt, device="cpu")
+    target = LatentEncoder(ckpt, encoder="momentum", device="cpu")
+    cosines, errors = [], []
+    for i in range(episodes):
+        observations, actions, rewards = episode(ckpt, policy, 10_000 + i)
+        batch = observations
+        if isinstance(batch[0], dict):
+            batch = {k: np.stack([o[k] for o in observations]) for k in observations[0]}
+        else:
+            batch = np.stack(observations)
+        z_online = online(batch, batched=True)
+        z_target = torch.as_tensor(target(batch, batched=True))
+        starts = np.arange(0, len(actions) - horizon + 1, stride)
+        a = torch.as_tensor(np.stack([actions[s:s + horizon] for s in starts], axis=1))
+        with torch.no_grad():
+            latents, predicted = ckpt.model.rollout(torch.as_tensor(z_online[starts]), a)
+        seen = torch.stack([z_target[starts + h + 1] for h in range(horizon)])
+        cosines.append(torch.nn.functional.cosine_similarity(latents, seen, dim=-1).numpy())
+        received = np.stack([rewards[starts + h] for h in range(horizon)])
+        errors.append(np.abs(predicted.numpy() - received))
+    cos, err = np.concatenate(cosines, axis=1), np.concatenate(errors, axis=1)
+    return {"cosine_mean": cos.mean(1), "cosine_std": cos.std(1), "reward_error_mean": err.mean(1),
+            "reward_error_std": err.std(1), "starts": np.full(horizon, cos.shape[1])}
+
+
+def measure_openloop(ckpt: Any, out: Path, args: argparse.Namespace) -> None:
+    has_actor = any(k.startswith("actor.") for k in ckpt.tensors)
+    policies = ["actor", "random"] if has_actor else ["random"]
+    rows = []
+    for policy in policies:
+        result = openloop_errors(ckpt, policy, episodes=args.episodes, horizon=args.horizon,
+                                 stride=args.stride)
+        for h in range(args.horizon):
+            rows.append({"policy": policy, "horizon": h + 1,
+                         **{k: round(float(v[h]), 5) for k, v in result.items()}})
+        print(f"{policy}: cosine at h=1 {result['cosine_mean'][0]:.3f}, "
+              f"at h={args.horizon} {result['cosine_mean'][-1]:.3f}; reward error at h=1 "
+              f"{result['reward_error_mean'][0]:.3f}")
+    with open(out / "openloop.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    facts = {**provenance(args.threads), "episodes": args.episodes, "horizon": args.horizon,
+             "stride": args.stride, "reset_seeds": [10_000 + i for i in range(args.episodes)],
+             "target": "momentum encoder"}
+    (out / "openloop.json").write_text(json.dumps(facts, indent=2) + "\n")
+
+
+def step_time(env: Any, steps: int, seed: int) -> float:
+    """Seconds per ``env.step`` with random actions (resets excluded), best of 3."""
+    best = float("inf")
+    for r in range(3):
+        env.action_space.seed(seed + r)
+        env.reset(seed=seed + r)
+        actions = [env.action_space.sample() for _ in range(steps)]
+        spent = 0.0
+        for a in actions:
+            start = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(a)
+            spent += time.perf_counter() - start
+            if terminated or truncated:
+                env.reset()
+        best = min(best, spent / steps)
+    return best
+
+
+def measure_cost(ckpt: Any, out: Path, args: argparse.Namespace) -> None:
+    raw = step_time(make_env_from_checkpoint(ckpt), args.cost_steps, 0)
+    wrapped = step_time(LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt),
+                        args.cost_steps, 0)
+    facts = {**provenance(args.threads), "steps": args.cost_steps,
+             "raw_ms_per_step": round(raw * 1e3, 4), "wrapped_ms_per_step": round(wrapped * 1e3, 4),
+             "added_ms_per_step": round((wrapped - raw) * 1e3, 4),
+             "note": "one env.step of the checkpoint's env (its action repeat included)"}
+    (out / "cost.json").write_text(json.dumps(facts, indent=2) + "\n")
+    print(f"env step {raw * 1e3:.3f} ms raw, {wrapped * 1e3:.3f} ms wrapped "
+          f"(+{(wrapped - raw) * 1e3:.3f} ms)")
+
+
+def run_script(cmd: list[str]) -> None:
+    print("$", " ".join(["python", *cmd[1:]]), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("name", help="zoo name; its files go to results/zoo/NAME/")
+    p.add_argument("--ckpt", help="checkpoint to measure (default: the zoo latent NAME)")
+    p.add_argument("--what", nargs="+", choices=PARTS, default=["openloop", "cost"])
+    p.add_argument("--episodes", type=int, default=5, help="open-loop: fresh episodes per policy")
+    p.add_argument("--horizon", type=int, default=50, help="open-loop: longest horizon")
+    p.add_argument("--stride", type=int, default=10, help="open-loop: agent steps between starts")
+    p.add_argument("--cost-steps", type=int, default=1000)
+    p.add_argument("--sac-steps", type=int, default=50_000)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--results", default=str(ROOT / "results" / "zoo"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    ckpt = load_checkpoint(args.ckpt or args.name)
+    out = Path(args.results) / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    if "openloop" in args.what:
+        measure_openloop(ckpt, out, args)
+    if "cost" in args.what:
+        measure_cost(ckpt, out, args)
+    script = [sys.executable]
+    if "sac" in args.what:
+        run_script([*script, "benchmarks/sac_comparison.py", "--ckpt", args.ckpt or args.name,
+                    "--steps", str(args.sac_steps), "--seeds", "1", "2", "--eval-every", "5000",
+                    "--threads", str(args.threads), "--results", str(out), "--name", "sac"])
+    if "random" in args.what:
+        env, repeat = ckpt.config["env"]["id"], ckpt.action_repeat
+        task = env.split("/")[-1].rsplit("-v", 1)[0]
+        run_script([*script, "benchmarks/random_baseline.py", "--env", env, "--action-repeat",
+                    str(repeat), "--episodes", "20", "--out",
+                    str(ROOT / "results" / "random" / f"{task}-repeat{repeat}.json")])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""The latent zoo: pretrained checkpoints shipped inside the package, loadable by name.
+
+Wherever a checkpoint path is accepted (:func:`~latentwrap.load_checkpoint`, both wrappers, the
+SB3 helpers, :class:`~latentwrap.MPPIController`, :func:`~latentwrap.make_env_from_checkpoint`),
+a zoo name works too, from any working directory and in any install (editable or a wheel). An
+existing path always wins over a name, so a local directory called ``cartpole-swingup`` is loaded
+as that directory.
+
+The files live in ``latentwrap/latents/``: one ``<name>.safetensors`` per latent (bf16 storage)
+and ``index.json``, which records each file's SHA-256 and the figures on its card
+(``docs/zoo/<name>.md``). A file that is missing or does not match its hash raises
+:class:`~latentwrap.CheckpointError` naming the file and how to reinstall.
+
+``python -m latentwrap zoo`` prints the zoo as a table.
+
+Example:
+    >>> from latentwrap import zoo  # doctest: +ELLIPSIS
+    >>> "cartpole-swingup" in zoo.names()
+    True
+    >>> zoo.entry("cartpole-swingup")["env_id"]
+    'dm_control/cartpole-swingup-v0'
+    >>> zoo.resolve_name("cartpole-swingp")
+    Traceback (most recent call last):
+    ...
+    latentwrap.zoo.UnknownLatentError: no checkpoint at cartpole-swingp, and it is not a zoo ...
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import os
+import sys
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from latentwrap.errors import CheckpointError
+
+__all__ = ["UnknownLatentError", "ZOO_DIR", "entry", "names", "path", "resolve_name", "table"]
+
+ZOO_DIR = Path(__file__).resolve().parent / "latents"
+"""Where the zoo's files are installed."""
+INDEX = "index.json"
+_REINSTALL = ("reinstall latentwrap to restore it (pip install --force-reinstall --no-deps "
+              "latentwrap, or pip install -e . again in a checkout)")
+
+
+class UnknownLatentError(FileNotFoundError):
+    """A checkpoint argument that is neither an existing path nor a zoo name."""
+
+
+@cache
+def _index() -> dict[str, dict[str, Any]]:
+    file = ZOO_DIR / INDEX
+    try:
+        data = json.loads(file.read_text())
+        latents = data["latents"]
+        if not isinstance(latents, dict):
+            raise TypeError(f"'latents' is a {type(latents).__name__}, not an object")
+    except FileNotFoundError:
+        raise CheckpointError(f"the zoo index {file} is missing; {_REINSTALL}") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"the zoo index {file} is damaged ({exc}); {_REINSTALL}") from exc
+    return latents
+
+
+def names() -> list[str]:
+    """The zoo's names, sorted."""
+    return sorted(_index())
+
+
+def entry(name: str) -> dict[str, Any]:
+    """The index record of ``name``: ``file``, ``sha256``, ``env_id``, ``env_steps``,
+    ``eval_return`` and the card's figures (``None`` where not measured).
+
+    Raises:
+        UnknownLatentError: If ``name`` is not in the zoo (the message lists the names).
+    """
+    latents = _index()
+    if name not in latents:
+        raise UnknownLatentError(_unknown(name, f"{name!r} is not a zoo name"))
+    return dict(latents[name])
+
+
+def path(name: str, *, verify: bool = True) -> Path:
+    """The installed file of zoo latent ``name``, checked against its recorded SHA-256.
+
+    Raises:
+        UnknownLatentError: If ``name`` is not in the zoo.
+        CheckpointError: If the file is missing or damaged (with how to reinstall).
+    """
+    record = entry(name)
+    file = ZOO_DIR / record["file"]
+    if not file.is_file():
+        raise CheckpointError(f"the zoo file {file} of {name!r} is missing; {_REINSTALL}")
+    if verify and _sha256(file) != record["sha256"]:
+        raise CheckpointError(
+            f"the zoo file {file} of {name!r} is damaged (its SHA-256 differs from the one "
+            f"recorded in {ZOO_DIR / INDEX}); {_REINSTALL}")
+    return file
+
+
+def resolve_name(ckpt: str | os.PathLike) -> str | os.PathLike:
+    """``ckpt`` itself if it exists as a path or is not a plain name; else the zoo file it names.
+
+    Raises:
+        UnknownLatentError: For a plain name (no directory part, no suffix) that is neither an
+            existing path nor a zoo name; the message lists the names and the closest one.
+        CheckpointError: If the zoo file is missing or damaged.
+    """
+    if not isinstance(ckpt, str) or os.path.exists(ckpt) or not _plain(ckpt):
+        return ckpt
+    if ckpt not in _index():
+        raise UnknownLatentError(_unknown(ckpt, f"no checkpoint at {ckpt}, and it is not a zoo "
+                                                "name"))
+    return path(ckpt)
+
+
+def _plain(text: str) -> bool:
+    return bool(text) and os.sep not in text and "/" not in text and not Path(text).suffix
+
+
+def _unknown(name: str, problem: str) -> str:
+    known = names()
+    close = difflib.get_close_matches(name, known, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return (f"{problem}{hint} The zoo holds: {', '.join(known)}. Pass one of them, or the "
+            "path of a directory written by `python -m pretrain --out DIR`.")
+
+
+@cache
+def _sha256(file: Path) -> str:
+    digest = hashlib.sha256()
+    with open(file, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _fmt(value: Any, spec: str = ".1f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def table() -> str:
+    """The zoo as a Markdown table: name, env id, env steps, TCRL return beside the authors'
+    mean at the same budget, SAC on raw states / on the latent at 50k env steps."""
+    head = ["name", "env id", "env steps", "TCRL return", "authors' mean (at)",
+            "SAC raw / latent (50k)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for name in names():
+        e = entry(name)
+        sac = f"{_fmt(e.get('sac_raw'))} / {_fmt(e.get('sac_latent'))}"
+        authors = _fmt(e.get("authors_mean"))
+        if e.get("authors_step"):
+            authors += f" ({e['authors_step'] // 1000}k)"
+        lines.append(f"| {name} | `{e['env_id']}` | {e['env_steps']:,} | "
+                     f"{_fmt(e.get('eval_return'))} | {authors} | {sac} |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    """``python -m latentwrap zoo``: prints :func:`table`; a damaged index is one ``error:`` line
+    and exit code 2."""
+    try:
+        print(table())
+    except CheckpointError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,198 @@
+"""The latent zoo: names load from anywhere and from an installed wheel, paths win over names,
+unknown names and damaged files say what to do, and the cards follow from the committed files."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from latentwrap import (
+    CheckpointError,
+    LatentObservationVectorWrapper,
+    LatentObservationWrapper,
+    MPPIController,
+    WorldModel,
+    load_checkpoint,
+    make_env_from_checkpoint,
+    save_checkpoint,
+    zoo,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = zoo.names()
+
+
+@pytest.fixture
+def copied_zoo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A copy of the installed zoo that a test may damage."""
+    copy = tmp_path / "latents"
+    shutil.copytree(zoo.ZOO_DIR, copy)
+    monkeypatch.setattr(zoo, "ZOO_DIR", copy)
+    zoo._index.cache_clear()
+    zoo._sha256.cache_clear()
+    yield copy
+    zoo._index.cache_clear()
+    zoo._sha256.cache_clear()
+
+
+def test_the_zoo_is_not_empty_and_its_files_are_small() -> None:
+    assert {"cartpole-swingup", "reacher-easy"} <= set(NAMES)
+    sizes = [(zoo.ZOO_DIR / zoo.entry(n)["file"]).stat().st_size for n in NAMES]
+    assert max(sizes) <= 5_000_000
+    assert sum(sizes) <= 50_000_000
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_name_loads_from_any_directory(name: str, tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    ckpt = load_checkpoint(name)
+    record = zoo.entry(name)
+    assert ckpt.path == zoo.ZOO_DIR / record["file"]
+    assert ckpt.config["env"]["id"] == record["env_id"]
+    assert ckpt.config["training"]["env_steps"] == record["env_steps"]
+    assert hashlib.sha256(ckpt.path.read_bytes()).hexdigest() == record["sha256"]
+
+
+def test_a_name_works_wherever_a_checkpoint_is_accepted(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    name = "cartpole-swingup"
+    env = make_env_from_checkpoint(name)
+    z, _ = LatentObservationWrapper(env, name).reset(seed=0)
+    assert z.shape == (50,) and np.isfinite(z).all()
+    vec = gym.vector.SyncVectorEnv([lambda: make_env_from_checkpoint(name)] * 2)
+    zs, _ = LatentObservationVectorWrapper(vec, name).reset(seed=0)
+    assert zs.shape == (2, 50)
+    np.testing.assert_allclose(zs[0], z, atol=1e-5)
+    obs, _ = make_env_from_checkpoint(name).reset(seed=0)
+    planner = MPPIController(name, horizon=2, population=8, elites=2, iterations=1, seed=0)
+    assert planner.act(obs).shape == env.action_space.shape
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        from latentwrap import latent_policy_kwargs
+
+        assert latent_policy_kwargs(name)["features_extractor_kwargs"]
+
+
+def test_an_existing_path_wins_over_a_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    env = gym.make("Pendulum-v1")
+    model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+    save_checkpoint(tmp_path / "cartpole-swingup", model, observation_space=env.observation_space,
+                    action_space=env.action_space, env_id="Pendulum-v1")
+    monkeypatch.chdir(tmp_path)
+    assert load_checkpoint("cartpole-swingup").config["env"]["id"] == "Pendulum-v1"
+
+
+def test_an_unknown_name_lists_the_names_and_the_closest() -> None:
+    with pytest.raises(zoo.UnknownLatentError) as info:
+        load_checkpoint("cartpole-swingpu")
+    message = str(info.value)
+    assert "did you mean 'cartpole-swingup'" in message
+    assert all(n in message for n in NAMES)
+    assert isinstance(info.value, FileNotFoundError)  # what a missing path raised before
+
+
+def test_a_missing_path_is_still_a_missing_path(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="no checkpoint at"):
+        load_checkpoint(tmp_path / "nothing-here")
+
+
+def test_a_damaged_zoo_file_names_the_file_and_the_fix(copied_zoo: Path) -> None:
+    file = copied_zoo / zoo.entry("reacher-easy")["file"]
+    data = bytearray(file.read_bytes())
+    data[-100] ^= 0xFF  # one flipped byte inside a tensor: loads fine, but wrong
+    file.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"damaged.*reinstall") as info:
+        load_checkpoint("reacher-easy")
+    assert str(file) in str(info.value)
+
+
+def test_a_missing_zoo_file_or_index_names_the_file_and_the_fix(copied_zoo: Path) -> None:
+    file = copied_zoo / zoo.entry("reacher-easy")["file"]
+    file.unlink()
+    with pytest.raises(CheckpointError, match=r"missing.*reinstall") as info:
+        load_checkpoint("reacher-easy")
+    assert str(file) in str(info.value)
+    (copied_zoo / "index.json").write_text("{not json")
+    zoo._index.cache_clear()
+    with pytest.raises(CheckpointError, match=r"index.*damaged.*reinstall"):
+        zoo.names()
+
+
+def test_the_command_prints_one_row_per_name() -> None:
+    out = subprocess.run([sys.executable, "-m", "latentwrap", "zoo"], capture_output=True,
+                         text=True, check=True, cwd=ROOT).stdout
+    rows = [line for line in out.splitlines() if line.startswith("| ") and "`" in line]
+    assert [r.split(" | ")[0][2:] for r in rows] == NAMES
+    for row, name in zip(rows, NAMES, strict=True):
+        assert f"{zoo.entry(name)['env_steps']:,}" in row
+
+
+def test_the_wheel_ships_the_zoo_and_every_name_loads_outside_the_checkout(
+        tmp_path: Path) -> None:
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "-q", "-w", str(wheels), str(ROOT)], check=True, capture_output=True)
+    wheel = next(wheels.glob("latentwrap-*.whl"))
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                    str(site), str(wheel)], check=True, capture_output=True)
+    assert not (site / "checkpoints").exists()
+    script = (
+        "import latentwrap, sys\n"
+        "from latentwrap import load_checkpoint, zoo\n"
+        f"assert latentwrap.__file__.startswith({str(site)!r}), latentwrap.__file__\n"
+        "for name in zoo.names():\n"
+        "    ckpt = load_checkpoint(name)\n"
+        "    assert str(ckpt.path).startswith(sys.argv[1])\n"
+        "    print(name, ckpt.config['env']['id'])\n"
+    )
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    out = subprocess.run([sys.executable, "-c", script, str(site)], capture_output=True,
+                         text=True, cwd=work, env={**_env(), "PYTHONPATH": str(site)})
+    assert out.returncode == 0, out.stderr
+    assert [line.split()[0] for line in out.stdout.splitlines()] == NAMES
+
+
+def _env() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+
+def _cards_module():
+    spec = importlib.util.spec_from_file_location("zoo_cards", ROOT / "benchmarks" / "zoo_cards.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    index = _cards_module().cards(docs=tmp_path, readme=None)
+    recorded = json.loads((zoo.ZOO_DIR / "index.json").read_text())["latents"]
+    for name in NAMES:
+        assert (tmp_path / "zoo" / f"{name}.md").read_text() == (
+            ROOT / "docs" / "zoo" / f"{name}.md").read_text()
+        assert (tmp_path / "zoo" / f"{name}.png").stat().st_size > 10_000
+        assert index["latents"][name] == recorded[name]
+    docs = (ROOT / "docs" / "zoo.md").read_text() + (ROOT / "README.md").read_text()
+    for name in NAMES:
+        assert f"[{name}](" in docs
+
+
+def test_the_verdict_needs_both_figures_past_the_margin() -> None:
+    verdict = _cards_module().verdict
+    assert verdict({"final_mean": 500, "curve_mean": 400}, {"final_mean": 600, "curve_mean": 420}) \
+        == "ties"
+    assert verdict({"final_mean": 500, "curve_mean": 400}, {"final_mean": 400, "curve_mean": 300}) \
+        == "loses"
