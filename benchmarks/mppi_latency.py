@@ -1,13 +1,19 @@
-"""Latency of one MPPI action at the paper's settings, against the fp32 matmul floor.
+"""Latency of one MPPI action at the paper's settings, against the fp32 matmul floor, and of
+each named preset at one thread.
 
-Builds a TCRL world model at paper sizes (latent 50, hidden 512x512), saves and reloads it as a
-checkpoint, and prints: the fp32 matmul rate of a big ``torch.mm``, the FLOP count of one plan
-(dynamics + reward MLPs over population x horizon x iterations rows), the floor = FLOP / rate,
-and the measured seconds per action for one observation and for a batch of observations planned
-together. The last line is ``seconds/action X`` (one observation).
+Builds a TCRL world model at paper sizes (latent 50, hidden 512x512), with a DDPG actor and
+critic of the same width (``--no-policy``: without them), saves and reloads it as a checkpoint,
+and prints: the fp32 matmul rate of a big ``torch.mm``, the FLOP count of one plan (dynamics +
+reward MLPs over population x horizon x iterations rows), the floor = FLOP / rate, and the
+measured seconds per action for one observation and for a batch of observations planned
+together. Then, at one thread and batch 1, the milliseconds per action of every preset of
+``MPPIController.from_preset`` (``paper`` first, so the cheaper ones stand next to it in the
+same run; a preset guides the plan where the checkpoint holds an actor and critic). The last
+line is ``seconds/action X`` (one observation, the settings above).
 
 Usage:
     python benchmarks/mppi_latency.py [--obs-dim 5] [--act-dim 1] [--latent-dim 50] [--batch 8]
+        [--presets paper,fast,realtime] [--preset-actions 20] [--no-policy]
 """
 
 from __future__ import annotations
@@ -24,9 +30,11 @@ import torch
 from op_profile import breakdown
 from provenance import describe
 
-from latentwrap.checkpoint import save_checkpoint
+from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.model import WorldModel
 from latentwrap.mppi import MPPIController
+from latentwrap.planner_settings import PRESETS
+from latentwrap.policy import Actor, Critic
 
 
 def matmul_rate(m: int, k: int, n: int, repeats: int, device: torch.device) -> float:
@@ -62,6 +70,31 @@ def linear_flops(dims: list[int]) -> int:
     return sum(2 * d_in * d_out for d_in, d_out in zip(dims[:-1], dims[1:], strict=True))
 
 
+def preset_latencies(ckpt: Checkpoint, names: list[str], obs: np.ndarray, actions: int,
+                     device: str) -> list[tuple[str, float, MPPIController]]:
+    """``(name, median seconds per action, planner)`` of each preset, at one thread, batch 1."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        out = []
+        for name in names:
+            planner = MPPIController.from_preset(ckpt, name, device=device, seed=0)
+            for _ in range(2):  # warm-up
+                planner.act(obs)
+            seconds = statistics.median(timed(lambda p=planner: p.act(obs), planner.device)
+                                        for _ in range(actions))
+            out.append((name, seconds, planner))
+        return out
+    finally:
+        torch.set_num_threads(threads)
+
+
+def describe_planner(planner: MPPIController) -> str:
+    return (f"horizon {planner.horizon}, population {planner.population}, elites "
+            f"{planner.elites}, iterations {planner.iterations}, noise_beta {planner.noise_beta:g}"
+            f", keep_elites {planner.keep_elites:g}, policy samples {planner.num_policy_samples}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--obs-dim", type=int, default=5)
@@ -79,7 +112,17 @@ def main() -> None:
     parser.add_argument("--device", default="auto")
     parser.add_argument("--profile", action="store_true",
                         help="also print where one action's time goes (torch profiler)")
+    parser.add_argument("--presets", default=",".join(PRESETS),
+                        help="comma-separated presets timed at one thread, batch 1 ('' skips)")
+    parser.add_argument("--preset-actions", type=int, default=20,
+                        help="timed actions per preset (after warm-up)")
+    parser.add_argument("--no-policy", action="store_true",
+                        help="store no actor/critic, so no preset guides the plan")
     args = parser.parse_args()
+    presets = [p for p in args.presets.split(",") if p]
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown:
+        parser.error(f"unknown preset(s) {unknown}; choose from {sorted(PRESETS)}")
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -90,12 +133,19 @@ def main() -> None:
     )
     obs_space = gym.spaces.Box(-np.inf, np.inf, (args.obs_dim,), np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (args.act_dim,), np.float32)
+    tensors = {}
+    if not args.no_policy:
+        for name, net in (("actor", Actor(args.latent_dim, args.act_dim, args.hidden)),
+                          ("critic", Critic(args.latent_dim, args.act_dim, args.hidden))):
+            tensors |= {f"{name}.{k}": v for k, v in net.state_dict().items()}
     with tempfile.TemporaryDirectory() as tmp:
-        path = save_checkpoint(tmp, model, observation_space=obs_space, action_space=act_space)
-        planner = MPPIController(
-            path, horizon=args.horizon, population=args.population, elites=args.elites,
-            iterations=args.iterations, device=args.device, seed=0,
-        )
+        path = save_checkpoint(tmp, model, observation_space=obs_space, action_space=act_space,
+                               tensors=tensors)
+        ckpt = load_checkpoint(path)
+    planner = MPPIController(
+        ckpt, horizon=args.horizon, population=args.population, elites=args.elites,
+        iterations=args.iterations, device=args.device, seed=0,
+    )
     device = planner.device
     print(describe())
     print(f"device {device}")
@@ -144,6 +194,15 @@ def main() -> None:
           f"{flop / single / 1e9:.1f} GFLOP/s achieved")
     if args.profile:
         print(breakdown(lambda: planner.act(one), 3))
+    if presets:
+        print(f"presets at 1 thread, batch 1 (median of {args.preset_actions} actions; "
+              f"{'no actor/critic' if args.no_policy else 'actor and critic stored'}):")
+        timings = preset_latencies(ckpt, presets, one, args.preset_actions, args.device)
+        base = dict((n, s) for n, s, _ in timings).get("paper")
+        for name, seconds, preset_planner in timings:
+            ratio = f", {base / seconds:.1f}x faster than paper" if base and name != "paper" else ""
+            print(f"  preset {name}: {1000 * seconds:.2f} ms/action{ratio} "
+                  f"({describe_planner(preset_planner)})")
     print(f"seconds/action {single:.4f}")
 
 

@@ -238,7 +238,8 @@ class MPPIController:
         Args:
             ckpt: As for :class:`MPPIController`.
             preset: ``"paper"``, ``"fast"`` or ``"realtime"``.
-            **overrides: Constructor arguments replacing the preset's (``seed``, ``device``...).
+            **overrides: Constructor arguments replacing the preset's (``seed``, ``device``...);
+                ``policy_guidance="auto"`` guides where the checkpoint holds actor and critic.
 
         Raises:
             ValueError: For an unknown preset, or as the constructor does.
@@ -258,10 +259,10 @@ class MPPIController:
         if not isinstance(preset, str) or preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
         checkpoint = _as_checkpoint(ckpt)
-        settings = {**DEFAULTS, **PRESETS[preset]}
-        if settings["policy_guidance"] == "auto":
+        settings = {**DEFAULTS, **PRESETS[preset], **overrides}
+        if isinstance(settings["policy_guidance"], str) and settings["policy_guidance"] == "auto":
             settings["policy_guidance"] = PolicyGuidance.stored(checkpoint) == {"actor", "critic"}
-        return cls(checkpoint, **{**settings, **overrides})
+        return cls(checkpoint, **settings)
 
     # Construction helpers.
 

@@ -1,7 +1,7 @@
 """The result-summarising scripts: from ``benchmarks/`` the learning table and the op-time
 breakdown; from ``experiments/`` the latent probe's fit, the reacher targets' reader, the
 fish starts' reader, the evaluation spread, the critic's bias, the snapshot and eval-gap
-diagnostics, the loss-spike finder and the run summary."""
+diagnostics, the loss-spike finder and the run summary; and the MPPI Pareto benchmark."""
 
 from __future__ import annotations
 
@@ -308,3 +308,66 @@ def test_run_summary_critic_columns_turn_q_into_an_episode_return(tmp_path: Path
     (tmp_path / "episodes.csv").write_text("env_step,episode,return,seeding\n1000,1,5,1\n")
     with pytest.raises(ValueError, match="at least two episodes"):
         run_summary.main([str(tmp_path), "--critic"])
+
+
+def test_mppi_pareto_front_keeps_only_the_configurations_nothing_beats() -> None:
+    mppi_pareto = _load("mppi_pareto", "benchmarks")
+    # (ms, return): index 1 is slower and worse than 0; 3 is as fast as 2 but worse
+    points = [(5.0, 100.0), (8.0, 90.0), (20.0, 300.0), (20.0, 250.0), (250.0, 310.0)]
+    assert mppi_pareto.pareto_front(points) == [0, 2, 4]
+    assert mppi_pareto.checkpoint_name("runs/cs/latentwrap.safetensors") == "cs"
+    assert mppi_pareto.checkpoint_name("zoo/cartpole-swingup.safetensors") == "cartpole-swingup"
+    assert mppi_pareto.checkpoint_name("cartpole-swingup") == "cartpole-swingup"
+
+
+def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
+        tmp_path: Path, capsys, monkeypatch) -> None:
+    import csv
+
+    import gymnasium as gym
+    import torch
+
+    from latentwrap import WorldModel, save_checkpoint
+
+    mppi_pareto = _load("mppi_pareto", "benchmarks")
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16, 16))
+    save_checkpoint(tmp_path / "pend", model, observation_space=env.observation_space,
+                    action_space=env.action_space, env_id="Pendulum-v1")
+    configs = "paper,realtime,p64x8x2"
+    seeds: list[int | None] = []
+    built = mppi_pareto.make_env_from_checkpoint
+
+    class SeedRecorder(gym.Wrapper):
+        def reset(self, *, seed=None, options=None):
+            seeds.append(seed)
+            return super().reset(seed=seed, options=options)
+
+    monkeypatch.setattr(mppi_pareto, "make_env_from_checkpoint",
+                        lambda ckpt: SeedRecorder(built(ckpt)))
+
+    def run(out: Path) -> list[dict[str, str]]:
+        assert mppi_pareto.main([str(tmp_path / "pend"), "--episodes", "2", "--max-steps", "3",
+                                 "--configs", configs, "--out", str(out)]) == 0
+        with open(out / "mppi_pareto.csv", newline="") as f:
+            return list(csv.DictReader(f))
+
+    rows = run(tmp_path / "a")
+    assert seeds == [0, 0, 1] * 3  # per configuration: the warm-up's start, then seeds 0 and 1
+    assert [r["config"] for r in rows] == configs.split(",")
+    assert all(r["checkpoint"] == "pend" and r["actions_timed"] == "6" for r in rows)
+    assert all(float(r["ms_per_action_mean"]) > 0 for r in rows)
+    assert [(r["population"], r["iterations"], r["noise_beta"]) for r in rows] == [
+        ("512", "6", "0.0"), ("64", "2", "2.0"), ("64", "2", "0.0")]
+    assert rows[0]["fraction_of_paper"] == "1.0000" and rows[0]["torch_version"]
+    returns = [[float(x) for x in r["returns"].split(";")] for r in rows]
+    assert all(len(r) == 2 for r in returns)
+    assert float(rows[0]["return_mean"]) == pytest.approx(np.mean(returns[0]), abs=1e-3)
+    assert returns[0][0] != returns[0][1]  # two starts, two returns; a rerun repeats them
+    assert [r["returns"] for r in run(tmp_path / "b")] == [r["returns"] for r in rows]
+    png = (tmp_path / "a" / "mppi_pareto_pend.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "pend realtime:" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        mppi_pareto.main([str(tmp_path / "pend"), "--configs", "nope"])

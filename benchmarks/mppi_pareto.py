@@ -1,0 +1,233 @@
+"""Return against milliseconds per action of MPPI configurations, with each checkpoint's Pareto
+front: what a cheaper planner keeps of the paper setting's return.
+
+For every checkpoint, plays the paper setting and cheaper configurations (the presets of
+``MPPIController.from_preset`` and combinations of population, iterations, noise exponent,
+elite memory and policy samples) for ``--episodes`` episodes from seeded starts (episode ``i``
+resets its env with seed ``i``, the same starts for every configuration), greedy, at
+``--threads`` threads (1 by default) and batch 1, timing every action. Writes one CSV row per
+checkpoint and configuration (its sizes, ms per action, return mean/std and per episode, the
+fraction of the paper setting's return, machine, git revision, torch) and one PNG per
+checkpoint: return against ms per action, the non-dominated configurations joined as the front,
+``--mark`` (the preset chosen for speed) starred, 90% of the paper setting's return and the
+``--budget-ms`` line drawn.
+
+Usage:
+    python benchmarks/mppi_pareto.py CKPT [CKPT ...] [--episodes 10] [--max-steps N]
+        [--configs paper,fast,realtime,...] [--out results/mppi_pareto] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+import torch
+from provenance import cpu_model, git_revision, load_average
+
+from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.envs import make_env_from_checkpoint
+from latentwrap.mppi import MPPIController
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+
+#: Each configuration: the preset it starts from and what it changes. "auto" guidance is on
+#: where the checkpoint holds a DDPG actor and critic.
+CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
+    "paper": ("paper", {}),
+    "fast": ("fast", {}),
+    "realtime": ("realtime", {}),
+    "p256x32x4": ("paper", {"population": 256, "elites": 32, "iterations": 4}),
+    "p128x16x3": ("paper", {"population": 128, "elites": 16, "iterations": 3}),
+    "p128x16x3-beta2": ("paper", {"population": 128, "elites": 16, "iterations": 3,
+                                  "noise_beta": 2.0}),
+    "p64x8x2": ("paper", {"population": 64, "elites": 8, "iterations": 2}),
+    "p64x8x2-beta2-keep": ("realtime", {"policy_guidance": False}),
+    "p64x8x2-beta1-keep-policy": ("realtime", {"noise_beta": 1.0}),
+    "p32x4x2-beta2-keep-policy": ("realtime", {"population": 32, "elites": 4}),
+    "p64x8x1-beta2-policy": ("realtime", {"iterations": 1, "keep_elites": 0.0}),
+    "h8-p64x8x2-beta2-keep-policy": ("realtime", {"horizon": 8}),
+}
+
+FIELDS = [
+    "checkpoint", "config", "preset", "horizon", "population", "elites", "iterations",
+    "noise_beta", "keep_elites", "policy_samples", "model_rows_per_action", "episodes",
+    "max_steps", "actions_timed", "ms_per_action_mean", "ms_per_action_median", "return_mean",
+    "return_std", "fraction_of_paper", "returns", "threads", "cpu_model", "load_average",
+    "git_revision", "torch_version",
+]
+
+
+def checkpoint_name(arg: str) -> str:
+    """A short name for a checkpoint argument: its folder, file stem or zoo name."""
+    path = Path(arg)
+    if path.name == "latentwrap.safetensors":
+        path = path.parent
+    return path.stem if path.suffix == ".safetensors" else path.name
+
+
+def build(ckpt: Checkpoint, config: str, seed: int = 0) -> MPPIController:
+    preset, overrides = CONFIGS[config]
+    return MPPIController.from_preset(ckpt, preset, device="cpu", seed=seed, **overrides)
+
+
+def play(planner: MPPIController, env: Any, seed: int, max_steps: int | None
+         ) -> tuple[float, list[float]]:
+    """One greedy episode from ``env.reset(seed=seed)``: its return and each action's seconds."""
+    obs, _ = env.reset(seed=seed)
+    planner.reset()
+    total, seconds, done = 0.0, [], False
+    while not done and (max_steps is None or len(seconds) < max_steps):
+        start = time.perf_counter()
+        action = planner.act(obs)
+        seconds.append(time.perf_counter() - start)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        done = terminated or truncated
+    return total, seconds
+
+
+def measure(ckpt: Checkpoint, config: str, episodes: int, max_steps: int | None
+            ) -> dict[str, Any]:
+    """Plays ``config`` for ``episodes`` seeded episodes; returns its CSV row's measured part."""
+    planner = build(ckpt, config)
+    env = make_env_from_checkpoint(ckpt)
+    try:
+        obs, _ = env.reset(seed=0)
+        planner.act(obs)  # warm-up: first-call allocations are not an action's latency
+        returns, seconds = [], []
+        for episode in range(episodes):
+            ret, secs = play(planner, env, episode, max_steps)
+            returns.append(ret)
+            seconds += secs
+    finally:
+        env.close()
+    rows = planner.population + planner.num_policy_samples
+    return {
+        "config": config, "preset": CONFIGS[config][0], "horizon": planner.horizon,
+        "population": planner.population, "elites": planner.elites,
+        "iterations": planner.iterations, "noise_beta": planner.noise_beta,
+        "keep_elites": planner.keep_elites, "policy_samples": planner.num_policy_samples,
+        "model_rows_per_action": rows * planner.horizon * planner.iterations,
+        "episodes": episodes, "max_steps": max_steps or "", "actions_timed": len(seconds),
+        "ms_per_action_mean": 1000 * statistics.fmean(seconds),
+        "ms_per_action_median": 1000 * statistics.median(seconds),
+        "return_mean": statistics.fmean(returns),
+        "return_std": statistics.pstdev(returns),
+        "returns": ";".join(f"{r:.3f}" for r in returns),
+    }
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the non-dominated ``(ms, return)`` points (no other is as fast and as good,
+    and strictly better in one), fastest first."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], -points[i][1]))
+    front, best = [], -np.inf
+    for i in order:
+        if points[i][1] > best:
+            front.append(i)
+            best = points[i][1]
+    return front
+
+
+def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms: float) -> None:
+    """Return against ms per action for one checkpoint's rows, the front drawn, ``mark`` starred."""
+    ms = [float(r["ms_per_action_mean"]) for r in rows]
+    ret = [float(r["return_mean"]) for r in rows]
+    std = [float(r["return_std"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.errorbar(ms, ret, yerr=std, fmt="o", color="tab:blue", alpha=0.7, capsize=3,
+                label="configuration (mean ± std over episodes)")
+    front = pareto_front(list(zip(ms, ret, strict=True)))
+    ax.step([ms[i] for i in front], [ret[i] for i in front], where="post", color="tab:orange",
+            label="Pareto front")
+    for r, x, y in zip(rows, ms, ret, strict=True):
+        ax.annotate(r["config"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        if r["config"] == mark:
+            ax.plot(x, y, marker="*", markersize=16, color="tab:red", linestyle="none",
+                    label=f"preset {mark}")
+    paper = [r for r in rows if r["config"] == "paper"]
+    if paper:
+        ax.axhline(0.9 * float(paper[0]["return_mean"]), color="grey", linestyle="--",
+                   linewidth=1, label="90% of the paper setting's return")
+    ax.axvline(budget_ms, color="grey", linestyle=":", linewidth=1,
+               label=f"{budget_ms:g} ms ({1000 / budget_ms:g} Hz)")
+    ax.set_xscale("log")
+    ax.set_xlabel("ms per action (1 thread, batch 1)")
+    ax.set_ylabel("episode return")
+    episodes = rows[0]["episodes"]
+    ax.set_title(f"{name}: MPPI return against latency ({episodes} seeded episodes each)")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoints", nargs="+", help="checkpoint paths or zoo names")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="cap each episode at this many actions (a quick smoke run)")
+    parser.add_argument("--configs", default=",".join(CONFIGS),
+                        help=f"comma-separated subset of: {', '.join(CONFIGS)}")
+    parser.add_argument("--out", default="results/mppi_pareto", help="folder for CSV and PNGs")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    parser.add_argument("--mark", default="realtime", help="configuration starred in the plots")
+    parser.add_argument("--budget-ms", type=float, default=20.0,
+                        help="latency budget drawn in the plots")
+    args = parser.parse_args(argv)
+    configs = [c for c in args.configs.split(",") if c]
+    unknown = [c for c in configs if c not in CONFIGS]
+    if unknown or not configs:
+        parser.error(f"unknown or no configuration(s) {unknown}; choose from {list(CONFIGS)}")
+    if args.episodes < 1 or (args.max_steps is not None and args.max_steps < 1):
+        parser.error("--episodes and --max-steps must be >= 1")
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    machine = {"threads": torch.get_num_threads(), "cpu_model": cpu_model(),
+               "git_revision": git_revision(), "torch_version": torch.__version__}
+    given = sys.argv[1:] if argv is None else argv
+    print(f"command: python benchmarks/mppi_pareto.py {' '.join(given)}")
+    print(f"machine: {machine['cpu_model']} ({os.cpu_count()} logical cores), torch "
+          f"{machine['torch_version']}, {machine['threads']} threads, git revision "
+          f"{machine['git_revision']}")
+    table = out / "mppi_pareto.csv"
+    all_rows = []
+    for arg in args.checkpoints:
+        ckpt, name = load_checkpoint(arg), checkpoint_name(arg)
+        rows = []
+        for config in configs:
+            row = {"checkpoint": name, **machine, **measure(ckpt, config, args.episodes,
+                                                             args.max_steps)}
+            row["load_average"] = load_average()
+            rows.append(row)
+            print(f"{name} {config}: {row['ms_per_action_mean']:.2f} ms/action, return "
+                  f"{row['return_mean']:.1f} ± {row['return_std']:.1f} ({row['returns']})",
+                  flush=True)
+        paper = next((r for r in rows if r["config"] == "paper"), None)
+        for row in rows:
+            row["fraction_of_paper"] = (f"{row['return_mean'] / paper['return_mean']:.4f}"
+                                        if paper and paper["return_mean"] else "")
+        plot(rows, name, out / f"mppi_pareto_{name}.png", args.mark, args.budget_ms)
+        all_rows += rows
+    with open(table, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(all_rows)
+    print(f"wrote {table} and {len(args.checkpoints)} plot(s) in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
