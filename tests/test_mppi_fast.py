@@ -219,9 +219,9 @@ def test_presets_set_their_sizes_and_guide_only_where_the_checkpoint_has_a_polic
         ({"population": 4, "elites": 4, "keep_elites": 1.0}, ValueError,
          "leaves no fresh sample in a population of 4; lower keep_elites"),
         ({"policy_fraction": 0.0}, ValueError, r"policy_fraction must be in \(0, 1\]"),
-        ({"reuse": "yes"}, TypeError, "reuse must be True or False, got str 'yes'"),
-        ({"reuse": 1}, TypeError, "reuse must be True or False, got int"),
-        ({"policy_guidance": None}, TypeError, "policy_guidance must be True or False"),
+        ({"reuse": "yes"}, TypeError, r"reuse must be .*True or False.*got str 'yes'"),
+        ({"reuse": 1}, TypeError, r"reuse must be .*True or False.*got int"),
+        ({"policy_guidance": None}, TypeError, r"policy_guidance must be .*True or False"),
     ],
 )
 def test_bad_settings_are_refused_at_construction(pendulum_ckpt, kwargs, error, match) -> None:
@@ -238,7 +238,7 @@ def test_the_largest_float32_temperature_plans_without_an_invalid_distribution(
 
 def test_deterministic_must_be_a_bool(pendulum_ckpt) -> None:
     planner = MPPIController(pendulum_ckpt, **SMALL, seed=0)
-    with pytest.raises(TypeError, match="deterministic must be True or False, got str"):
+    with pytest.raises(TypeError, match=r"deterministic must be .*True or False.*got str"):
         planner.act(np.zeros(3, np.float32), deterministic="no")
     assert planner.act(np.zeros(3, np.float32), deterministic=np.bool_(True)).shape == (1,)
 
