@@ -28,6 +28,9 @@ from torch import nn
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.device import resolve_device
+from latentwrap.model import WorldModel
+from latentwrap.observation import check_observation
+from latentwrap.validation import check_bool
 
 __all__ = ["LatentEncoder"]
 
@@ -43,14 +46,25 @@ class LatentEncoder:
     milliseconds when the CPU is busy. Batches and :meth:`encode_tensor` always use torch
     (forward hooks on the encoder fire only there).
 
+    Every observation is checked by :func:`latentwrap.observation.check_observation` (Dict keys,
+    each entry's shape, real numeric dtypes, the batch size) before it is encoded. The latents
+    are float32 whatever torch's default dtype.
+
+    A pickled or deep-copied encoder (and so a wrapped env) carries only the config and the
+    weights of the encoder it uses, not the rest of the checkpoint (dynamics, reward head, actor,
+    critic): once unpickled it encodes as before, and its ``checkpoint.model`` keeps the other
+    modules on torch's ``meta`` device (using them raises); load the checkpoint again for them.
+
     Args:
         ckpt: Checkpoint path or loaded :class:`Checkpoint`.
         encoder: ``"online"`` or ``"momentum"`` (the EMA encoder).
-        device: ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"``...
+        device: ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"``... (checked first, by
+            :func:`latentwrap.device.resolve_device`).
         check_finite: Raise on NaN/inf observations (the default) instead of encoding them.
 
     Raises:
-        ValueError: For an unknown ``encoder``.
+        TypeError: For a ``check_finite`` that is not a bool, or a ``device`` of the wrong type.
+        ValueError: For an unknown ``encoder``, or a device this machine lacks.
         FileNotFoundError, CheckpointError: For a missing or unreadable checkpoint.
 
     Example:
@@ -77,13 +91,16 @@ class LatentEncoder:
     ) -> None:
         if encoder not in ("online", "momentum"):
             raise ValueError(f"encoder must be 'online' or 'momentum', got {encoder!r}")
+        self.check_finite = check_bool("check_finite", check_finite)
+        self.device = resolve_device(device)  # before the load: a bad device fails at once
         self.checkpoint = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
-        self.device = resolve_device(device)
         self.model = self.checkpoint.model.to(self.device).eval()
         self.spec = self.checkpoint.observation_spec
         self.momentum = encoder == "momentum"
-        self.check_finite = check_finite
         self.latent_dim = self.model.latent_dim
+        self._reset_numpy_plan()
+
+    def _reset_numpy_plan(self) -> None:
         self._numpy_module: nn.Module | None = None
         self._numpy_layers: list[_LinearView | float] | None = None
         self._numpy_children: tuple[nn.Module, ...] = ()
@@ -92,25 +109,46 @@ class LatentEncoder:
         """Raises if an env observation space does not fit the checkpoint."""
         self.spec.check_space(space)
 
-    def __call__(self, obs: Any, *, batched: bool = False) -> np.ndarray:
-        """Latent (float32) of one observation, or of a batch with ``batched=True``."""
-        flat = self._flatten(obs, batched)
+    def __call__(self, obs: Any, *, batched: bool = False, batch_size: int | None = None,
+                 where: str = "LatentEncoder") -> np.ndarray:
+        """Latent (float32) of one observation, or of a batch with ``batched=True``.
+
+        Args:
+            obs: One raw observation, or a batch of them.
+            batched: ``obs`` is a batch (of any size unless ``batch_size`` is given).
+            batch_size: The number of observations the batch must hold (implies ``batched``).
+            where: Who encodes, named first in every error message.
+
+        Raises:
+            TypeError, ValueError: As :func:`~latentwrap.observation.check_observation`, and a
+                ``ValueError`` naming the entry for a NaN/inf value (with ``check_finite``).
+        """
+        batched = batched or batch_size is not None
+        flat = self._flatten(obs, batched, batch_size, where)
         if not batched:
             z = self._encode_numpy(flat)
             if z is not None:
                 return z
         return self._encode_torch(flat, batched).cpu().numpy()
 
-    def encode_tensor(self, obs: Any, *, batched: bool = False) -> torch.Tensor:
+    def encode_tensor(self, obs: Any, *, batched: bool = False, batch_size: int | None = None,
+                      where: str = "LatentEncoder") -> torch.Tensor:
         """Like calling the encoder, but returns a tensor on :attr:`device`."""
-        return self._encode_torch(self._flatten(obs, batched), batched)
+        batched = batched or batch_size is not None
+        return self._encode_torch(self._flatten(obs, batched, batch_size, where), batched)
 
-    def _flatten(self, obs: Any, batched: bool) -> np.ndarray:
-        flat = self.spec.flatten(obs, batched=batched)
+    def _flatten(self, obs: Any, batched: bool, batch_size: int | None, where: str
+                 ) -> np.ndarray:
+        batch = batch_size if batch_size is not None else ("any" if batched else None)
+        flat = check_observation(self.spec, obs, batch=batch, where=where)
         if self.check_finite and not self.spec.pixels and not np.isfinite(flat).all():
+            column = int(np.flatnonzero(~np.isfinite(flat)).min() % self.spec.shape[-1])
+            entry = _entry_of(self.spec.key_shapes, self.spec.keys, column)
+            what = "observation" if entry is None else f"observation entry {entry!r}"
             raise ValueError(
-                "observation contains NaN or inf, which would give a meaningless latent; fix the "
-                "env, or pass check_finite=False to encode it anyway"
+                f"{where}: {what} contains NaN or inf (or a value beyond float32's range), "
+                "which would give a meaningless latent; fix the env, or pass "
+                "check_finite=False to encode it anyway"
             )
         return flat
 
@@ -119,9 +157,40 @@ class LatentEncoder:
             # torch.from_numpy warns on read-only arrays and refuses negative strides.
             flat = np.array(flat, order="C")
         x = torch.from_numpy(flat).to(self.device)
+        module = self.model.momentum_encoder if self.momentum else self.model.encoder
+        weight = next(module.parameters(), None)
+        if weight is not None and not self.spec.pixels and x.dtype != weight.dtype:
+            x = x.to(weight.dtype)  # a model built under another default dtype
         with torch.inference_mode():
             z = self.model.encode(x if batched else x.unsqueeze(0), momentum=self.momentum)
+        z = z.float()  # the declared space is float32, whatever torch's default dtype
         return z if batched else z[0]
+
+    # Pickling: only the encoder in use travels.
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = {k: v for k, v in self.__dict__.items()
+                 if k not in ("checkpoint", "model") and not k.startswith("_numpy")}
+        module = self.model.momentum_encoder if self.momentum else self.model.encoder
+        state["_encoder_state"] = {k: v.detach().cpu() for k, v in module.state_dict().items()}
+        state["_config"] = self.checkpoint.config
+        state["_path"] = self.checkpoint.path
+        state["device"] = str(self.device)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        weights, config, path = (state.pop(k) for k in ("_encoder_state", "_config", "_path"))
+        self.__dict__.update(state)
+        self.device = resolve_device(state["device"])
+        with torch.device("meta"):  # no memory, no draw from torch's global RNG
+            model = WorldModel(**config["model"])
+        name = "momentum_encoder" if self.momentum else "encoder"
+        module = getattr(model, name).to_empty(device="cpu")
+        module.load_state_dict(weights)
+        setattr(model, name, module.to(self.device))
+        self.model = model.eval()
+        self.checkpoint = Checkpoint(model=model, config=config, tensors={}, path=path)
+        self._reset_numpy_plan()
 
     def _encode_numpy(self, flat: np.ndarray) -> np.ndarray | None:
         """One observation through a CPU ``Linear``/``ELU`` encoder, in numpy; else ``None``.
@@ -170,6 +239,16 @@ class LatentEncoder:
             if not isinstance(step, float) and not step.current():
                 return False
         return True
+
+
+def _entry_of(key_shapes: Any, keys: tuple[str, ...] | None, column: int) -> str | None:
+    """The Dict entry holding ``column`` of a flat input (``None`` for a Box)."""
+    end = 0
+    for key in keys or ():
+        end += int(np.prod(key_shapes[key]))
+        if column < end:
+            return key
+    return None
 
 
 class _LinearView:

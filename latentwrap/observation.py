@@ -24,7 +24,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType
 
-__all__ = ["ObservationSpec", "ScalarEntriesAsVectors"]
+from latentwrap.observation_checks import batch_of, check_kind, entries, entry_array, fits
+
+__all__ = ["ObservationSpec", "ScalarEntriesAsVectors", "check_observation",
+           "check_observation_layout"]
 
 
 def _dtype_family(dtype: np.dtype) -> str:
@@ -124,7 +127,7 @@ class ObservationSpec:
                         f"{space[key]}; {fix}"
                     )
                 got = tuple(space[key].shape)
-                if math.prod(got) != math.prod(self.key_shapes[key]):
+                if not fits(got, self.key_shapes[key]):
                     raise ValueError(
                         f"observation entry {key!r} has shape {got}, the checkpoint expects "
                         f"{self.key_shapes[key]}; {fix}"
@@ -153,7 +156,7 @@ class ObservationSpec:
     def is_batched(self, obs: Any) -> bool:
         """Whether ``obs`` is a batch of observations rather than one, judged by its shapes.
 
-        Dict entries may come raveled or reshaped, as :meth:`flatten` accepts them.
+        Dict entries may come in any of the shapes :func:`check_observation` accepts.
 
         Raises:
             TypeError: For a non-dict observation where a Dict one is expected.
@@ -164,82 +167,130 @@ class ObservationSpec:
             >>> spec.is_batched(np.zeros(3)), spec.is_batched(np.zeros((5, 3)))
             (False, True)
         """
-        spec = self
-        fix = (
-            "pass one observation or a batch from an env built by "
-            "latentwrap.make_env_from_checkpoint"
-        )
-        if spec.keys is None:
-            shape = np.shape(obs)
-            if shape == spec.shape:
-                return False
-            if len(shape) == len(spec.shape) + 1 and shape[1:] == spec.shape and shape[0] > 0:
-                return True
-            raise ValueError(
-                f"observation has shape {shape}; the checkpoint expects {spec.shape} for one "
-                f"observation or (N, {', '.join(map(str, spec.shape))}) for a batch; {fix}"
-            )
-        if not isinstance(obs, Mapping):
-            raise TypeError(
-                f"the checkpoint expects a dict observation with keys {list(spec.keys)}, got "
-                f"{type(obs).__name__}"
-            )
-        missing = [k for k in spec.keys if k not in obs]
-        if missing:
-            raise ValueError(f"the observation lacks Dict key(s) {missing}; {fix}")
-        shapes = {k: np.shape(obs[k]) for k in spec.keys}
-        want = spec.key_shapes
-        if all(shapes[k] == want[k] for k in spec.keys):
-            return False
-        leads = {s[0] for s in shapes.values() if len(s) > 0}
-        if len(leads) == 1 and all(s[1:] == want[k] for k, s in shapes.items()):
-            return True
-        # Entries may come raveled or reshaped (ObservationSpec accepts equal sizes).
-        if all(math.prod(shapes[k]) == math.prod(want[k]) for k in spec.keys):
-            return False
-        if len(leads) == 1 and all(
-            len(s) > 0 and math.prod(s[1:]) == math.prod(want[k]) for k, s in shapes.items()
-        ):
-            return True
-        raise ValueError(
-            f"Dict observation entries have shapes {shapes}; the checkpoint expects "
-            f"{dict(want)} for one observation, or each with a leading batch size N; {fix}"
-        )
+        shapes = {k: tuple(np.shape(v)) for k, v in entries(self, obs, "observation").items()}
+        for batch in (None, "any"):
+            try:
+                return batch_of(self, shapes, batch, "observation") is not None
+            except ValueError:
+                pass
+        if self.keys is None:
+            got = (f"observation has shape {shapes[None]}; the checkpoint expects {self.shape} "
+                   f"for one observation or (N, {', '.join(map(str, self.shape))}) for a batch")
+        else:
+            got = (f"Dict observation entries have shapes {shapes}; the checkpoint expects "
+                   f"{dict(self.key_shapes)} for one observation, or each with a leading batch "
+                   "size N")
+        raise ValueError(f"{got}; pass one observation or a batch from an env built by "
+                         "latentwrap.make_env_from_checkpoint")
 
     def flatten(self, obs: Any, *, batched: bool = False) -> np.ndarray:
         """One model input from a raw observation (or a batch with ``batched=True``).
 
-        Returns float32 for state inputs and uint8 for pixels, shape ``shape`` or
-        ``(batch, *shape)``.
+        Checks the observation with :func:`check_observation` (shapes, Dict keys, dtypes).
+
+        Returns:
+            float32 for state inputs and uint8 for pixels, shape ``shape`` or
+            ``(batch, *shape)``.
         """
-        out_dtype = np.uint8 if self.pixels else np.float32
-        if self.keys is None:
-            arr = np.asarray(obs, dtype=out_dtype)
-            expected = (arr.shape[0], *self.shape) if batched and arr.ndim else self.shape
-            if arr.shape != expected:
-                raise ValueError(f"observation has shape {arr.shape}, expected {expected}")
-            return arr
-        if not isinstance(obs, Mapping):
-            raise TypeError(f"expected a dict observation with keys {list(self.keys)}, got "
-                            f"{type(obs).__name__}")
-        if batched:
-            parts = [np.asarray(obs[k], dtype=out_dtype) for k in self.keys]
-            n = parts[0].shape[0] if parts[0].ndim else 0
-            flat = np.concatenate([p.reshape(n, -1) for p in parts], axis=1)
-            expected = (n, *self.shape)
-        else:
-            flat = np.concatenate(
-                [np.asarray(obs[k], dtype=out_dtype).ravel() for k in self.keys]
-            )
-            expected = self.shape
-        # Entries of the wrong size would otherwise shift every later entry silently.
-        if flat.shape != expected:
-            sizes = {k: tuple(np.shape(obs[k])) for k in self.keys}
-            raise ValueError(
-                f"Dict observation flattens to shape {flat.shape}, expected {expected}; entry "
-                f"shapes are {sizes}, the checkpoint expects {dict(self.key_shapes)}"
-            )
-        return flat
+        return check_observation(self, obs, batch="any" if batched else None,
+                                 where="ObservationSpec.flatten")
+
+
+def check_observation_layout(
+    spec: ObservationSpec, obs: Any, *, batch: int | str | None = None, where: str
+) -> int | None:
+    """Checks an observation's Dict keys, dtypes and shapes without converting it.
+
+    Works on anything with ``shape`` and ``dtype`` (numpy arrays, torch tensors on any device):
+    the SB3 features extractor checks torch batches with it. :func:`check_observation` is the
+    same check for numpy input, followed by the flattening.
+
+    Args:
+        spec: What the checkpoint expects.
+        obs: An array (Box) or a mapping of arrays (Dict).
+        batch: ``None`` for one observation, an int for exactly that many, ``"any"`` for a
+            batch of any size ``N >= 1``.
+        where: Who checks (e.g. ``"LatentObservationWrapper"``); every message starts with it.
+
+    Returns:
+        The batch size, or ``None`` for one observation.
+
+    Raises:
+        TypeError: For a Box where a Dict is expected or the reverse, or a dtype that is not a
+            real number (bool, complex, object, string), naming the entry.
+        ValueError: For a missing or unknown Dict key, an entry of the wrong shape or size, or a
+            batch of the wrong size (also one entry's), naming the entry.
+
+    Example:
+        >>> import torch
+        >>> spec = ObservationSpec((3,), "float32", ("a", "b"), {"a": (), "b": (2,)})
+        >>> check_observation_layout(spec, {"a": torch.zeros(4), "b": torch.zeros(4, 2)},
+        ...                          batch="any", where="example")
+        4
+    """
+    parts = entries(spec, obs, where)
+    for key, value in parts.items():
+        check_kind(value.dtype, key, where)
+    return batch_of(spec, {k: tuple(v.shape) for k, v in parts.items()}, batch, where)
+
+
+def check_observation(
+    spec: ObservationSpec, obs: Any, *, batch: int | str | None = None, where: str
+) -> np.ndarray:
+    """The flat model input of a raw observation (or a batch), after checking it completely.
+
+    The one observation check of latentwrap: both wrappers, the SB3 ``VecEnv`` wrapper, the
+    encoder and the MPPI controller run it. It refuses, naming the entry:
+
+    - a Dict observation that lacks a key or has one the checkpoint does not know;
+    - a dtype that is not a real number: bool, complex (never silently its real part), object,
+      string; for pixel checkpoints also float frames and integers outside 0-255;
+    - an entry whose shape is not the checkpoint's: each entry is checked, not only the total
+      size, so entries with swapped sizes are refused. Accepted as the same entry: its shape up
+      to axes of size 1 (``()`` for ``(1,)``, as :class:`ScalarEntriesAsVectors` makes them)
+      and its raveled form; a Box observation must have its exact shape;
+    - a batch of the wrong size (``batch=n``), on the whole observation or on any one entry.
+
+    Args:
+        spec: What the checkpoint expects (``Checkpoint.observation_spec``).
+        obs: One observation as the env gives it (an array, or a dict of arrays), or a batch:
+            ``(N, *shape)``, or a dict of ``(N, ...)`` arrays.
+        batch: ``None`` for one observation, an int for exactly that many (a vector env's
+            ``num_envs``), ``"any"`` for a batch of any size ``N >= 1``.
+        where: Who checks (e.g. ``"LatentObservationVectorWrapper (num_envs=3)"``); every
+            message starts with it.
+
+    Returns:
+        float32 for state inputs and uint8 for pixels, of shape ``spec.shape`` or
+        ``(N, *spec.shape)``; Dict entries are concatenated in ``spec.keys`` order.
+
+    Raises:
+        TypeError: For a Box where a Dict is expected or the reverse, or a dtype that is not a
+            real number.
+        ValueError: For a missing or unknown Dict key, a shape or batch size that does not fit,
+            or pixel values outside 0-255.
+
+    Example:
+        >>> spec = ObservationSpec((5,), "float32", ("pos", "vel"), {"pos": (3,), "vel": (2,)})
+        >>> check_observation(spec, {"pos": [1, 2, 3], "vel": [4, 5]}, where="example").tolist()
+        [1.0, 2.0, 3.0, 4.0, 5.0]
+        >>> check_observation(spec, {"pos": [1, 2], "vel": [3, 4, 5]}, where="example")
+        Traceback (most recent call last):
+        ...
+        ValueError: example: Dict observation entry 'pos' has shape (2,) where the checkpoint \
+expects (3,): the observation flattens to shape (5,), expected (5,); entry shapes are \
+{'pos': (2,), 'vel': (3,)}, the checkpoint expects {'pos': (3,), 'vel': (2,)}
+    """
+    out_dtype = np.uint8 if spec.pixels else np.float32
+    parts = {k: entry_array(spec, v, k, where) for k, v in entries(spec, obs, where).items()}
+    n = batch_of(spec, {k: v.shape for k, v in parts.items()}, batch, where)
+    if spec.keys is None:
+        return parts[None].astype(out_dtype, copy=False)
+    if n is None:
+        flat = [p.reshape(-1) for p in parts.values()]
+        return np.concatenate(flat).astype(out_dtype, copy=False)
+    return np.concatenate([p.reshape(n, -1) for p in parts.values()],
+                          axis=1).astype(out_dtype, copy=False)
 
 
 class ScalarEntriesAsVectors(

@@ -40,8 +40,15 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from torch import nn
 
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.device import resolve_device
 from latentwrap.encoder import LatentEncoder
-from latentwrap.observation import ObservationSpec, ScalarEntriesAsVectors
+from latentwrap.observation import (
+    ObservationSpec,
+    ScalarEntriesAsVectors,
+    check_observation,
+    check_observation_layout,
+)
+from latentwrap.validation import check_bool
 
 __all__ = [
     "LatentFeaturesExtractor",
@@ -157,9 +164,7 @@ class LatentFeaturesExtractor(BaseFeaturesExtractor):
         fine_tune: bool = False,
         encoder: str = "online",
     ) -> None:
-        if not isinstance(fine_tune, bool):
-            raise TypeError(f"fine_tune must be a bool, got {type(fine_tune).__name__} "
-                            f"{fine_tune!r}")
+        fine_tune = check_bool("fine_tune", fine_tune)
         _check_encoder(encoder)
         checkpoint = _load(ckpt, "LatentFeaturesExtractor")
         spec = checkpoint.observation_spec
@@ -184,19 +189,20 @@ class LatentFeaturesExtractor(BaseFeaturesExtractor):
         """The model input ``(B, *obs_shape)`` of a batch as SB3 preprocessed it.
 
         Dict entries are concatenated in the checkpoint's key order, each flattened to
-        ``(B, -1)``; state inputs are cast to float32, pixel frames are kept as given.
+        ``(B, -1)``; state inputs are cast to float32, pixel frames are kept as given. The batch
+        is checked first by :func:`latentwrap.observation.check_observation_layout` (Dict keys,
+        each entry's shape and batch size, real numeric dtypes).
+
+        Raises:
+            TypeError, ValueError: For a batch that does not fit the checkpoint, naming the entry.
         """
+        batch = check_observation_layout(self.spec, observations, batch="any",
+                                         where="LatentFeaturesExtractor")
         keys = self.spec.keys
         if keys is None:
-            if isinstance(observations, Mapping):
-                raise TypeError("the checkpoint expects Box observations, got a dict of tensors")
             x = observations
             return x if self.spec.pixels else x.float()
-        if not isinstance(observations, Mapping):
-            raise TypeError(f"the checkpoint expects a dict of tensors with keys {list(keys)}, "
-                            f"got {type(observations).__name__}")
         parts = [observations[k] for k in keys]
-        batch = parts[0].shape[0]
         return torch.cat([p.reshape(batch, -1).float() for p in parts], dim=1)
 
     def forward(self, observations: torch.Tensor | Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -244,8 +250,7 @@ def latent_policy_kwargs(
         >>> kwargs["features_extractor_kwargs"]["fine_tune"]
         True
     """
-    if not isinstance(fine_tune, bool):
-        raise TypeError(f"fine_tune must be a bool, got {type(fine_tune).__name__} {fine_tune!r}")
+    fine_tune = check_bool("fine_tune", fine_tune)
     _check_encoder(encoder)
     checkpoint = _load(ckpt, "latent_policy_kwargs")  # fail here, not inside SB3
     recorded: str | Checkpoint = ckpt if isinstance(ckpt, Checkpoint) else os.fspath(ckpt)
@@ -317,6 +322,8 @@ class LatentVecEnvWrapper(VecEnvWrapper):
                 f"{type(venv).__name__}; {hint}"
             )
         _check_encoder(encoder)
+        check_bool("check_finite", check_finite)
+        resolve_device(device)  # a bad device fails before the checkpoint is read
         self.encoder = LatentEncoder(_load(ckpt, "LatentVecEnvWrapper"), encoder=encoder,
                                      device=device, check_finite=check_finite)
         try:
@@ -333,23 +340,31 @@ class LatentVecEnvWrapper(VecEnvWrapper):
 
     def reset(self) -> np.ndarray:
         """Resets every env; returns the latents ``(num_envs, latent_dim)``."""
-        return self.encoder(self.venv.reset(), batched=True)
+        return self.encoder(self.venv.reset(), batch_size=self.num_envs,
+                            where=self._where)
 
     def step_wait(self) -> VecEnvStepReturn:
         """Steps every env; latents for the observations and every ``terminal_observation``."""
         obs, rewards, dones, infos = self.venv.step_wait()
         ended = [i for i, info in enumerate(infos) if "terminal_observation" in info]
         latents = self.encoder(self._batch(obs, [infos[i]["terminal_observation"]
-                                                 for i in ended]), batched=True)
+                                                 for i in ended]),
+                               batch_size=self.num_envs + len(ended), where=self._where)
         n = self.num_envs
         for row, i in enumerate(ended, start=n):
             infos[i]["terminal_observation"] = latents[row]
         return latents[:n], rewards, dones, infos
 
+    @property
+    def _where(self) -> str:
+        return f"LatentVecEnvWrapper (num_envs={self.num_envs})"
+
     def _batch(self, obs: VecEnvObs, extra: list[Any]) -> Any:
         """The batch observations followed by ``extra`` single observations, as one batch."""
         if not extra:
             return obs
+        for e in extra:  # each one named, before numpy stacks them
+            check_observation(self.encoder.spec, e, where=f"{self._where} terminal_observation")
         if isinstance(obs, Mapping):
             keys = self.encoder.spec.keys or tuple(obs)
             return {k: np.concatenate([np.asarray(obs[k]),

@@ -17,6 +17,7 @@ Example:
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -27,7 +28,9 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import ArrayType
 
 from latentwrap.checkpoint import Checkpoint
+from latentwrap.device import resolve_device
 from latentwrap.encoder import LatentEncoder
+from latentwrap.validation import check_bool
 
 __all__ = ["LatentObservationWrapper", "LatentObservationVectorWrapper"]
 
@@ -39,6 +42,8 @@ def _ckpt_arg(ckpt: str | os.PathLike | Checkpoint) -> str | Checkpoint:
         return str(ckpt.path) if ckpt.path is not None else ckpt
     return os.fspath(ckpt)
 
+
+_ENCODERS_CHECKPOINT = "<the encoder's checkpoint>"
 
 class LatentObservationWrapper(
     gym.ObservationWrapper[np.ndarray, ActType, ObsType], gym.utils.RecordConstructorArgs
@@ -57,9 +62,17 @@ class LatentObservationWrapper(
         device: ``"auto"`` picks CUDA when present.
         check_finite: By default a NaN/inf observation raises ``ValueError``; ``False`` encodes it.
 
+    Each observation is checked by :func:`latentwrap.observation.check_observation` (Dict keys
+    by name, each entry's shape, real numeric dtypes) and a bad one raises ``ValueError`` or
+    ``TypeError`` naming the entry. The latents are float32 whatever torch's default dtype. A
+    pickled or deep-copied wrapped env carries only the encoder it uses (see
+    :class:`~latentwrap.encoder.LatentEncoder`).
+
     Raises:
+        TypeError: For a ``check_finite`` that is not a bool, or an env that is not a
+            ``gymnasium.Env``.
         ValueError: If the env's observation shape, Dict keys or dtype kind differ from the
-            checkpoint's (both are named in the message).
+            checkpoint's (both are named in the message), or for a device this machine lacks.
         FileNotFoundError, CheckpointError: For a missing or unreadable checkpoint.
     """
 
@@ -77,9 +90,11 @@ class LatentObservationWrapper(
                 f"LatentObservationWrapper needs a gymnasium.Env, got {type(env).__name__}; use "
                 "LatentObservationVectorWrapper for a gymnasium.vector env"
             )
+        check_bool("check_finite", check_finite)
+        resolve_device(device)  # a bad device fails before the checkpoint is read
         gym.utils.RecordConstructorArgs.__init__(
             self, ckpt=_ckpt_arg(ckpt), encoder=encoder, device=str(device),
-            check_finite=check_finite,
+            check_finite=check_finite, _disable_deepcopy=True,  # never copy a Checkpoint
         )
         gym.ObservationWrapper.__init__(self, env)
         self.encoder = LatentEncoder(ckpt, encoder=encoder, device=device,
@@ -96,7 +111,22 @@ class LatentObservationWrapper(
 
     def observation(self, observation: ObsType) -> np.ndarray:
         """The latent of one raw observation."""
-        return self.encoder(observation)
+        return self.encoder(observation, where="LatentObservationWrapper")
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The encoder pickles only what it encodes with; a Checkpoint recorded for the env spec
+        # would take the whole checkpoint along, so it travels as the encoder's.
+        state = dict(self.__dict__)
+        saved = state.get("_saved_kwargs", {})
+        if saved.get("ckpt") is self.encoder.checkpoint:
+            state["_saved_kwargs"] = {**saved, "ckpt": _ENCODERS_CHECKPOINT}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        saved = state.get("_saved_kwargs", {})
+        if saved.get("ckpt") == _ENCODERS_CHECKPOINT:
+            self._saved_kwargs = {**saved, "ckpt": self.encoder.checkpoint}
 
 
 class LatentObservationVectorWrapper(
@@ -107,6 +137,9 @@ class LatentObservationVectorWrapper(
     Args:
         env: A ``gymnasium.vector`` env (its default next-step autoreset mode).
         ckpt, encoder, device, check_finite: As for :class:`LatentObservationWrapper`.
+
+    Each batch must hold ``num_envs`` observations (every Dict entry too): a batch of another
+    size raises ``ValueError`` rather than being reshaped.
 
     Example:
         >>> import tempfile, gymnasium as gym
@@ -136,6 +169,8 @@ class LatentObservationVectorWrapper(
                 f"LatentObservationVectorWrapper needs a gymnasium.vector.VectorEnv, got "
                 f"{type(env).__name__}; use LatentObservationWrapper for a single env"
             )
+        check_bool("check_finite", check_finite)
+        resolve_device(device)
         super().__init__(env)
         self.encoder = LatentEncoder(ckpt, encoder=encoder, device=device,
                                      check_finite=check_finite)
@@ -147,4 +182,7 @@ class LatentObservationVectorWrapper(
 
     def observations(self, observations: ObsType) -> np.ndarray:
         """Latents ``(num_envs, latent_dim)`` of a batch of raw observations."""
-        return self.encoder(observations, batched=True)
+        return self.encoder(
+            observations, batch_size=self.num_envs,
+            where=f"LatentObservationVectorWrapper (num_envs={self.num_envs})",
+        )

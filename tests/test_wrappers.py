@@ -284,7 +284,8 @@ def test_single_observation_fast_path_matches_torch(tmp_path: Path) -> None:
     with torch.no_grad():
         for p in model.momentum_encoder.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    file, _ = save_for_env(tmp_path / "big", FakeEnv(space), model=model)
+    file, _ = save_for_env(tmp_path / "big", FakeEnv(space, spaces.Box(-1, 1, (6,), np.float32)),
+                           model=model)
     ckpt = load_checkpoint(file)
     online = LatentEncoder(ckpt, device="cpu")
     momentum = LatentEncoder(ckpt, encoder="momentum", device="cpu")
