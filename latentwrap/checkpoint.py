@@ -19,7 +19,9 @@ Config fields (``Checkpoint.config``):
 - ``env``: ``id``, ``action_repeat``, ``kwargs``;
 - ``pixels``: ``frame_stack``, ``size``, ``camera_id`` (empty for state inputs);
 - ``training``: ``env_steps``, ``eval_return`` (or null), plus what the pipeline records;
-- ``extra``: free-form JSON.
+- ``extra``: free-form JSON;
+- ``sha256``: digest of the config and tensors, checked on load (absent in checkpoints
+  written before it was recorded).
 
 Example:
     >>> import tempfile, gymnasium as gym
@@ -39,10 +41,10 @@ from __future__ import annotations
 import json
 import os
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -52,6 +54,15 @@ from safetensors.torch import save_file
 
 from latentwrap._version import __version__
 from latentwrap.actions import require_box_actions
+from latentwrap.checkpoint_schema import (
+    FORMAT_VERSION,
+    STORAGE_DTYPES,
+    check_digest,
+    check_header,
+    check_values,
+    digest,
+    validate_config,
+)
 from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
 from latentwrap.observation import ObservationSpec
@@ -62,11 +73,8 @@ __all__ = [
     "save_checkpoint",
 ]
 
-FORMAT_VERSION = 1
 FILENAME = "latentwrap.safetensors"
-STORAGE_DTYPES = ("float32", "bfloat16")
-"""How :func:`save_checkpoint` can store floating tensors."""
-_REQUIRED = ("format_version", "model", "observation", "action_space", "env", "pixels", "training")
+_T = TypeVar("_T")
 
 
 @dataclass
@@ -228,7 +236,7 @@ def save_checkpoint(
         training: More JSON-serialisable training facts (seed, mode, config).
         tensors: Extra tensors to store beside the model (names must not start with ``model.``).
         extra: Free-form JSON.
-        storage_dtype: ``"float32"`` stores tensors as given (the model's are float32);
+        storage_dtype: ``"float32"`` stores every floating tensor in float32 (the model's are);
             ``"bfloat16"`` stores every floating tensor in bf16
             (about half the file; :func:`load_checkpoint` returns them as float32, with exactly
             the bf16 values).
@@ -264,9 +272,11 @@ def _write(
         )
     config["storage_dtype"] = storage_dtype
     all_tensors = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
-    if storage_dtype == "bfloat16":
-        all_tensors = {k: v.to(torch.bfloat16) if v.is_floating_point() else v
-                       for k, v in all_tensors.items()}
+    # e.g. a model built under torch.set_default_dtype(torch.float64) is stored as declared
+    stored = torch.bfloat16 if storage_dtype == "bfloat16" else torch.float32
+    all_tensors = {k: v.to(stored) if v.is_floating_point() else v
+                   for k, v in all_tensors.items()}
+    config["sha256"] = digest(config, all_tensors)
 
     file = _resolve_file(path)
     file.parent.mkdir(parents=True, exist_ok=True)
@@ -297,6 +307,15 @@ def _sniff(file: Path) -> str:
     return "it is not a valid safetensors file (truncated or corrupt?)"
 
 
+def _read(file: Path, what: Callable[[Any], _T]) -> _T:
+    """``what(f)`` on the opened safetensors file, its failures as CheckpointError."""
+    try:
+        with safe_open(str(file), framework="pt", device="cpu") as f:
+            return what(f)
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"cannot read checkpoint {file}: {_sniff(file)} ({exc})") from exc
+
+
 def load_checkpoint(
     path: str | os.PathLike, *, map_location: str | torch.device = "cpu"
 ) -> Checkpoint:
@@ -309,10 +328,17 @@ def load_checkpoint(
     Returns:
         The model (in eval mode), the config and any extra tensors.
 
+    Nothing is allocated, and no module built, until the config and the tensors' shapes and
+    dtypes in the file's header have passed :mod:`latentwrap.checkpoint_schema` (listed in
+    ``docs/validation.md``). Loading leaves torch's global RNG as it was and gives a float32
+    model whatever torch's default dtype is.
+
     Raises:
         FileNotFoundError: If there is no checkpoint at ``path``.
         CheckpointError: If the file is not a readable latentwrap checkpoint (empty, truncated,
-            pickle, missing config fields, newer format), with the file and the problem named.
+            pickle, newer format, a config field missing, of the wrong type or out of range,
+            tensors of other shapes or dtypes than the config declares, NaN or inf weights,
+            or bytes that differ from the recorded digest), with the file and the problem named.
     """
     path = resolve_name(path)
     file = _resolve_file(path)
@@ -322,12 +348,8 @@ def load_checkpoint(
             f"no checkpoint at {path}{looked}; pass a directory written by `python -m pretrain "
             "--out DIR` or a .safetensors file written by latentwrap.save_checkpoint"
         )
-    try:
-        with safe_open(str(file), framework="pt", device=str(map_location)) as f:
-            metadata = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"cannot read checkpoint {file}: {_sniff(file)} ({exc})") from exc
+    metadata, header = _read(file, lambda f: (f.metadata() or {}, {
+        k: (f.get_slice(k).get_dtype(), tuple(f.get_slice(k).get_shape())) for k in f.keys()}))
     if "latentwrap" not in metadata:
         raise CheckpointError(f"{file} is a safetensors file but not a latentwrap checkpoint "
                               "(its header has no 'latentwrap' config)")
@@ -335,43 +357,20 @@ def load_checkpoint(
         config = json.loads(metadata["latentwrap"])
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"the config in {file} is not valid JSON: {exc}") from exc
-    if not isinstance(config, dict):
-        raise CheckpointError(f"the config in {file} is not a JSON object: {config!r:.80}")
-    missing = [k for k in _REQUIRED if k not in config]
-    if missing:
-        raise CheckpointError(f"the config in {file} is missing field(s) {missing}")
-    version = config["format_version"]
-    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise CheckpointError(
-            f"{file} has format version {version!r}; expected an integer from 1 to "
-            f"{FORMAT_VERSION}"
-        )
-    if version > FORMAT_VERSION:
-        raise CheckpointError(
-            f"{file} has format version {version!r}, newer than this latentwrap "
-            f"({__version__}) reads (<= {FORMAT_VERSION}); upgrade latentwrap"
-        )
-    storage = config.get("storage_dtype", "float32")
-    if storage not in STORAGE_DTYPES:
-        raise CheckpointError(
-            f"{file} stores its tensors as {storage!r}; this latentwrap reads "
-            f"{list(STORAGE_DTYPES)}"
-        )
-    if storage == "bfloat16":
+    # Everything is checked against the header before a tensor is read or a module allocated.
+    validate_config(config, file)
+    meta_model = check_header(header, config, file)
+    tensors = _read(file, lambda f: {k: f.get_tensor(k) for k in f.keys()})
+    check_values(tensors, file)
+    check_digest(config, tensors, file)
+    if config.get("storage_dtype") == "bfloat16":
         # bf16 -> float32 is exact: each value is the stored one
         tensors = {k: v.float() if v.dtype == torch.bfloat16 else v for k, v in tensors.items()}
-    try:
-        model = WorldModel(**config["model"])
-        state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
-        model.load_state_dict(state)
-        # Parse the observation spec now, so a bad one fails here and not inside a wrapper.
-        spec = ObservationSpec.from_dict(config["observation"])
-        if spec.shape != model.obs_shape:
-            raise ValueError(
-                f"observation shape {spec.shape} differs from the model's {model.obs_shape}"
-            )
-    except (TypeError, KeyError, RuntimeError, ValueError, AttributeError) as exc:
-        raise CheckpointError(f"the model in {file} does not match its config: {exc}") from exc
-    model.to(map_location).eval()
-    extra = {k: v for k, v in tensors.items() if not k.startswith("model.")}
+    # Built on the meta device and then given memory: no random initialisation, so torch's
+    # global RNG is left as it was, and float32 whatever torch's default dtype is.
+    model = meta_model.to_empty(device=map_location)
+    model.load_state_dict({k[len("model."):]: v for k, v in tensors.items()
+                           if k.startswith("model.")})
+    model.eval()
+    extra = {k: v.to(map_location) for k, v in tensors.items() if not k.startswith("model.")}
     return Checkpoint(model=model, config=config, tensors=extra, path=file)

@@ -183,9 +183,13 @@ def write_crafted(path: Path, config: object, tensors: dict | None = None) -> Pa
 
 
 def real_parts(file: Path) -> tuple[dict, dict]:
+    """The config (without its digest, which a hand-made file would not match) and model
+    tensors of a saved checkpoint."""
     ckpt = load_checkpoint(file)
     tensors = {f"model.{k}": v.contiguous() for k, v in ckpt.model.state_dict().items()}
-    return json.loads(json.dumps(ckpt.config)), tensors
+    config = json.loads(json.dumps(ckpt.config))
+    del config["sha256"]
+    return config, tensors
 
 
 def test_crafted_file_with_a_complete_config_loads(saved, tmp_path: Path) -> None:
@@ -238,17 +242,23 @@ def test_config_that_does_not_match_the_tensors_is_refused(saved, tmp_path: Path
     config, tensors = real_parts(saved[0])
     config["model"]["latent_dim"] = 6
     bad = write_crafted(tmp_path / "size.safetensors", config, tensors)
-    with pytest.raises(CheckpointError, match=f"model in {bad} does not match its config"):
+    with pytest.raises(CheckpointError, match=rf"model in {bad} does not match its config: "
+                                              r"tensor 'model\.\w+\.\d\.\w+' has shape \[5(, 12)?\]"
+                                              r", the config needs \[6"):
         load_checkpoint(bad)
     config, tensors = real_parts(saved[0])
     del tensors["model.dynamics.0.weight"]
     bad = write_crafted(tmp_path / "missing.safetensors", config, tensors)
-    with pytest.raises(CheckpointError,
-                       match=r"(?s)does not match its config.*Missing.*dynamics\.0\.weight"):
+    with pytest.raises(CheckpointError, match=r"does not match its config: tensor\(s\) missing "
+                                              r"from the file: \['model\.dynamics\.0\.weight'\]"):
         load_checkpoint(bad)
     config, tensors = real_parts(saved[0])
+    tensors["model.spare"] = torch.zeros(2)
+    with pytest.raises(CheckpointError, match=r"unexpected tensor\(s\) \['model\.spare'\]"):
+        load_checkpoint(write_crafted(tmp_path / "spare.safetensors", config, tensors))
+    config, tensors = real_parts(saved[0])
     config["model"]["bogus"] = 1
-    with pytest.raises(CheckpointError, match="does not match its config"):
+    with pytest.raises(CheckpointError, match=r"model has unknown field\(s\) \['bogus'\]"):
         load_checkpoint(write_crafted(tmp_path / "kw.safetensors", config, tensors))
     config, tensors = real_parts(saved[0])
     config["observation"]["shape"] = [9]
@@ -257,7 +267,7 @@ def test_config_that_does_not_match_the_tensors_is_refused(saved, tmp_path: Path
         load_checkpoint(write_crafted(tmp_path / "obs.safetensors", config, tensors))
     config, tensors = real_parts(saved[0])
     config["observation"] = "Box"
-    with pytest.raises(CheckpointError, match="does not match its config"):
+    with pytest.raises(CheckpointError, match="observation must be an object, got str \"Box\""):
         load_checkpoint(write_crafted(tmp_path / "obs2.safetensors", config, tensors))
 
 
