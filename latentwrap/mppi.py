@@ -339,7 +339,7 @@ class MPPIController:
     def _act(self, obs: Any, episode_start: Any, deterministic: bool) -> np.ndarray:
         deterministic = check_bool("deterministic", deterministic)
         batched = self.spec.is_batched(obs)
-        z = self.encoder.encode_tensor(obs, batched=batched)
+        z = self.encoder.encode_tensor(obs, batched=batched, where="MPPIController")
         if not batched:
             z = z.unsqueeze(0)
         n = z.shape[0]

@@ -265,3 +265,11 @@ def test_a_batch_too_large_for_the_limit_is_refused_before_planning(pendulum_ckp
     assert planner.act(np.zeros((50, 3), np.float32)).shape == (50, 1)
     with pytest.raises(ValueError, match=r"planning 51 env\(s\) x 32 .* the 0.00 GiB test has"):
         planner.act(np.zeros((51, 3), np.float32))
+
+
+def test_observation_errors_name_the_controller(pendulum_ckpt) -> None:
+    planner = MPPIController(pendulum_ckpt, **SMALL, seed=0)
+    with pytest.raises(TypeError, match="MPPIController: observation has dtype complex128"):
+        planner.act(np.zeros(3, complex))
+    with pytest.raises(ValueError, match="MPPIController: observation contains NaN"):
+        planner.act(np.array([0.0, math.nan, 0.0], np.float32))
