@@ -119,10 +119,10 @@ def measure(ckpt: Checkpoint, config: str, episodes: int, max_steps: int | None
         "keep_elites": planner.keep_elites, "policy_samples": planner.num_policy_samples,
         "model_rows_per_action": rows * planner.horizon * planner.iterations,
         "episodes": episodes, "max_steps": max_steps or "", "actions_timed": len(seconds),
-        "ms_per_action_mean": 1000 * statistics.fmean(seconds),
-        "ms_per_action_median": 1000 * statistics.median(seconds),
-        "return_mean": statistics.fmean(returns),
-        "return_std": statistics.pstdev(returns),
+        "ms_per_action_mean": round(1000 * statistics.fmean(seconds), 3),
+        "ms_per_action_median": round(1000 * statistics.median(seconds), 3),
+        "return_mean": round(statistics.fmean(returns), 3),
+        "return_std": round(statistics.pstdev(returns), 3),
         "returns": ";".join(f"{r:.3f}" for r in returns),
     }
 
@@ -165,7 +165,8 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
     ax.set_xlabel("ms per action (1 thread, batch 1)")
     ax.set_ylabel("episode return")
     episodes = rows[0]["episodes"]
-    ax.set_title(f"{name}: MPPI return against latency ({episodes} seeded episodes each)")
+    ax.set_title(f"{name}: MPPI return against latency ({episodes} seeded "
+                 f"episode{'s' if int(episodes) != 1 else ''} each)")
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -363,7 +363,7 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     assert rows[0]["fraction_of_paper"] == "1.0000" and rows[0]["torch_version"]
     returns = [[float(x) for x in r["returns"].split(";")] for r in rows]
     assert all(len(r) == 2 for r in returns)
-    assert float(rows[0]["return_mean"]) == pytest.approx(np.mean(returns[0]), abs=1e-3)
+    assert float(rows[0]["return_mean"]) == pytest.approx(np.mean(returns[0]), abs=2e-3)
     assert returns[0][0] != returns[0][1]  # two starts, two returns; a rerun repeats them
     assert [r["returns"] for r in run(tmp_path / "b")] == [r["returns"] for r in rows]
     png = (tmp_path / "a" / "mppi_pareto_pend.png").read_bytes()
