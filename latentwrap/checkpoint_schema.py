@@ -190,8 +190,9 @@ def _observation(c: _Config, obs: Any, obs_shape: list[int]) -> None:
     obs = c.mapping("observation", obs, _FIELDS["observation"], _FIELDS["observation"])
     shape = c.sizes("observation.shape", obs["shape"], lengths=(1, 3))
     if list(shape) != obs_shape:
-        raise CheckpointError(f"the model in {c.file} does not match its config: observation "
-                              f"shape {shape} differs from the model's {tuple(obs_shape)}; {FIX}")
+        raise CheckpointError(f"the model in {c.file} does not match its config: "
+                              f"observation.shape {shape} differs from model.obs_shape "
+                              f"{tuple(obs_shape)}; {FIX}")
     dtype = obs["dtype"]
     try:
         kind = np.dtype(dtype).kind if isinstance(dtype, str) else ""

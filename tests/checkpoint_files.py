@@ -71,10 +71,17 @@ def with_config(data: bytes, config: Any, *, keep_digest: bool = False) -> bytes
     return join(header, body)
 
 
-def tensor_span(header: dict[str, Any], name: str) -> tuple[int, int]:
-    """Where the bytes of tensor ``name`` lie within the tensor bytes."""
-    start, end = header[name]["data_offsets"]
-    return start, end
+def edit_config(config: dict[str, Any], path: tuple, value: Any = ...) -> dict[str, Any]:
+    """A copy of ``config`` with the entry at ``path`` set to ``value`` (deleted when omitted)."""
+    config = json.loads(json.dumps(config))
+    parent = config
+    for key in path[:-1]:
+        parent = parent[key]
+    if value is ...:
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = value
+    return config
 
 
 def latents(ckpt: Any) -> torch.Tensor:

@@ -262,8 +262,8 @@ def test_config_that_does_not_match_the_tensors_is_refused(saved, tmp_path: Path
         load_checkpoint(write_crafted(tmp_path / "kw.safetensors", config, tensors))
     config, tensors = real_parts(saved[0])
     config["observation"]["shape"] = [9]
-    with pytest.raises(CheckpointError, match=r"observation shape \(9,\) differs from the "
-                                              r"model's \(8,\)"):
+    with pytest.raises(CheckpointError, match=r"observation\.shape \(9,\) differs from "
+                                              r"model\.obs_shape \(8,\)"):
         load_checkpoint(write_crafted(tmp_path / "obs.safetensors", config, tensors))
     config, tensors = real_parts(saved[0])
     config["observation"] = "Box"

@@ -11,7 +11,16 @@ from typing import Any
 
 import pytest
 import torch
-from checkpoint_files import REAL, config_of, join, latents, split, tiny_ddpg, with_config
+from checkpoint_files import (
+    REAL,
+    config_of,
+    edit_config,
+    join,
+    latents,
+    split,
+    tiny_ddpg,
+    with_config,
+)
 
 from latentwrap import CheckpointError
 from latentwrap.checkpoint import load_checkpoint
@@ -38,14 +47,7 @@ def load_bytes(tmp_path: Path, data: bytes, name: str = "bad.safetensors") -> An
 
 def edited(data: bytes, path: tuple, value: Any = ..., *, keep_digest: bool = False) -> bytes:
     """``data`` with the config entry at ``path`` set to ``value`` (deleted when omitted)."""
-    config = config_of(split(data)[0])
-    parent = config
-    for key in path[:-1]:
-        parent = parent[key]
-    if value is ...:
-        del parent[path[-1]]
-    else:
-        parent[path[-1]] = value
+    config = edit_config(config_of(split(data)[0]), path, value)
     return with_config(data, config, keep_digest=keep_digest)
 
 
@@ -174,7 +176,8 @@ def test_what_is_accepted_as_written(tmp_path: Path, tiny: bytes) -> None:
                         (("env", "id"), None), (("env", "kwargs"), {"a": 1}),
                         (("observation", "key_shapes"), {"orientations": [4], "height": [1],
                                                          "velocity": [3]}),
-                        (("observation", "dtype"), "float32"), (("action_space", "type"), "Box")]:
+                        (("observation", "dtype"), "float32"), (("action_space", "type"), "Box"),
+                        (("written_by",), "another tool")]:
         ckpt = load_bytes(tmp_path, edited(tiny, path, value))
         assert torch.equal(latents(ckpt), want), path
 
@@ -286,6 +289,17 @@ def test_a_float_extra_tensor_that_is_not_bf16_under_bf16_storage_is_refused(tmp
     with pytest.raises(CheckpointError, match=r"tensor 'stats\.mean' .* is stored as F16, but the "
                                               r"checkpoint declares storage_dtype 'bfloat16'"):
         load_checkpoint(tmp_path / "x.safetensors")
+
+
+def test_extra_tensors_outside_the_model_and_policy_are_returned_as_stored(tmp_path) -> None:
+    from safetensors.torch import load_file, save_file
+    source = tiny_ddpg(tmp_path / "src")
+    tensors = load_file(source)
+    tensors["stats.mean"] = torch.tensor([1.0, math.inf], dtype=torch.float64)
+    config = {k: v for k, v in config_of(split(source.read_bytes())[0]).items() if k != "sha256"}
+    save_file(tensors, tmp_path / "x.safetensors", metadata={"latentwrap": json.dumps(config)})
+    stats = load_checkpoint(tmp_path / "x.safetensors").tensors["stats.mean"]
+    assert stats.dtype == torch.float64 and stats.tolist() == [1.0, math.inf]
 
 
 # ---------------------------------------------------------------------------------------------
