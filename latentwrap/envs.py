@@ -21,6 +21,7 @@ import gymnasium as gym
 
 from latentwrap.actions import ActionRepeat, require_box_actions
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.extras import require_dmc
 from latentwrap.pixels import make_pixel_env
 from latentwrap.rendering import register_dm_control
 
@@ -36,7 +37,8 @@ def make_env(
 ) -> gym.Env:
     """Builds ``env_id`` with the observation handling and action repeat latentwrap trains with.
 
-    ``dm_control/<domain>-<task>-v0`` ids are registered through shimmy on demand.
+    ``dm_control/<domain>-<task>-v0`` ids are registered through shimmy on demand; they need
+    the ``dmc`` extra (``pip install 'latentwrap[dmc]'``).
 
     Args:
         env_id: Any registered Gymnasium id with a Box action space.
@@ -46,12 +48,14 @@ def make_env(
 
     Raises:
         TypeError: For a non-Box action space.
+        ModuleNotFoundError: For a ``dm_control/`` id without the ``dmc`` extra installed.
 
     Example:
         >>> env = make_env("Pendulum-v1", action_repeat=2)
         >>> env.observation_space.shape
         (3,)
     """
+    require_dmc(env_id)  # before any rendering set-up, which would probe dm_control
     register_dm_control(env_id)
     if pixels:
         # the repeat goes under the pixel wrappers: one render per agent step, and stacked

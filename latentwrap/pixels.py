@@ -29,6 +29,7 @@ import numpy as np
 from gymnasium.core import ActType, ObsType
 
 from latentwrap.actions import ActionRepeat
+from latentwrap.extras import require_dmc
 from latentwrap.rendering import gl_backend, prepare_rendering, register_dm_control
 from latentwrap.validation import check_int
 
@@ -276,6 +277,7 @@ def make_pixel_env(
             "env.render() on the pixel env to get its latest frame"
         )
 
+    require_dmc(env_id)  # names the dmc extra before the GL probe (which needs dm_control)
     prepare_rendering()
     if env_id.startswith("dm_control/"):
         register_dm_control(env_id)
