@@ -63,6 +63,7 @@ from latentwrap.checkpoint_schema import (
     digest,
     validate_config,
 )
+from latentwrap.device import resolve_device
 from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
 from latentwrap.observation import ObservationSpec
@@ -323,7 +324,7 @@ def load_checkpoint(
 
     Args:
         path: The ``.safetensors`` file or the directory holding ``latentwrap.safetensors``.
-        map_location: Device for the tensors.
+        map_location: Device for the tensors (``"auto"``: CUDA when present, else CPU).
 
     Returns:
         The model (in eval mode), the config and any extra tensors.
@@ -335,6 +336,7 @@ def load_checkpoint(
 
     Raises:
         FileNotFoundError: If there is no checkpoint at ``path``.
+        TypeError, ValueError: For a ``map_location`` that is no device of this machine.
         CheckpointError: If the file is not a readable latentwrap checkpoint (empty, truncated,
             pickle, newer format, a config field missing, of the wrong type or out of range,
             tensors of other shapes or dtypes than the config declares, NaN or inf weights,
@@ -348,6 +350,7 @@ def load_checkpoint(
             f"no checkpoint at {path}{looked}; pass a directory written by `python -m pretrain "
             "--out DIR` or a .safetensors file written by latentwrap.save_checkpoint"
         )
+    map_location = resolve_device(map_location)
     metadata, header = _read(file, lambda f: (f.metadata() or {}, {
         k: (f.get_slice(k).get_dtype(), tuple(f.get_slice(k).get_shape())) for k in f.keys()}))
     if "latentwrap" not in metadata:

@@ -244,8 +244,9 @@ def _action_space(c: _Config, space: Any, action_dim: int) -> None:
     for name in ("low", "high"):
         value = space[name]
         if not (isinstance(value, list) and len(value) == action_dim and all(
+                # abs() first: math.isfinite overflows on a huge JSON int; NaN and inf fail it
                 isinstance(v, (int, float)) and not isinstance(v, bool)
-                and math.isfinite(v) and abs(v) <= FLOAT32_MAX for v in value)):
+                and abs(v) <= FLOAT32_MAX for v in value)):
             raise c.fail(f"action_space.{name}", f"a list of {action_dim} finite numbers within "
                          "float32's range", value)
         bounds[name] = value
@@ -304,9 +305,9 @@ def check_header(header: Header, config: Mapping[str, Any],
     try:
         with torch.device("meta"):
             meta = WorldModel(**cfg).to(torch.float32)
-    except RuntimeError as exc:  # the pixel encoder's dummy pass on too small an image
-        raise CheckpointError(f"{prefix}: model.obs_shape {tuple(cfg['obs_shape'])} is too small "
-                              f"for the pixel encoder's convolutions ({exc}); {FIX}") from exc
+    except RuntimeError as exc:  # the pixel encoder's dummy pass: too small or too large an image
+        raise CheckpointError(f"{prefix}: the pixel encoder's convolutions cannot take images of "
+                              f"model.obs_shape {tuple(cfg['obs_shape'])} ({exc}); {FIX}") from exc
     expected = {f"model.{k}": tuple(v.shape) for k, v in meta.state_dict().items()}
     _compare(header, expected, "model.", wanted, prefix)
     latent, action = cfg["latent_dim"], cfg["action_dim"]

@@ -415,3 +415,15 @@ def test_a_loaded_checkpoint_saved_again_in_bf16_keeps_its_config_and_extra_tens
         if value.is_floating_point():
             assert torch.equal(again.model.state_dict()[name], value.to(torch.bfloat16).float())
     assert original.config.get("storage_dtype") == "float32"  # the loaded one is not changed
+
+
+def test_a_device_this_machine_lacks_is_refused_before_reading(saved) -> None:
+    file, _ = saved
+    with pytest.raises(ValueError, match=r"device 'tpu' is not a torch device; this machine has"):
+        load_checkpoint(file, map_location="tpu")
+    with pytest.raises(TypeError, match="device must be a string"):
+        load_checkpoint(file, map_location=0.5)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="cuda"):
+            load_checkpoint(file, map_location="cuda")
+    assert load_checkpoint(file, map_location="auto").model.latent_dim == 5

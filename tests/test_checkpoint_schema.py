@@ -115,6 +115,7 @@ BAD_FIELDS = [
     (("action_space", "low"), [-2.0], r"action_space\.low must be a list of 2 finite numbers"),
     (("action_space", "high"), [math.inf, 1.0], r"action_space\.high must be a list of 2 finite"),
     (("action_space", "high"), [1e39, 1.0], r"within float32's range, got list \[1e\+39"),
+    (("action_space", "high"), [10**400, 1.0], r"action_space\.high must be a list of 2 finite"),
     (("action_space", "low"), [3.0, 0.0], r"action_space\.low \[3\.0, 0\.0\] exceeds"),
     (("env", "action_repeat"), "2", r"env\.action_repeat must be an int from 1 .*got str \"2\""),
     (("env", "action_repeat"), 0, r"env\.action_repeat must be an int from 1"),
@@ -162,8 +163,12 @@ def test_a_pixel_model_too_small_for_its_convolutions_is_refused(tmp_path: Path)
     config = config_of(split(data)[0])
     config["model"]["obs_shape"] = config["observation"]["shape"] = [6, 8, 8]
     config["pixels"] = {}
-    with pytest.raises(CheckpointError, match=r"obs_shape \(6, 8, 8\) is too small for the pixel "
-                                              "encoder"):
+    with pytest.raises(CheckpointError, match=r"convolutions cannot take images of "
+                                              r"model\.obs_shape \(6, 8, 8\)"):
+        load_bytes(tmp_path, with_config(data, config))
+    huge = MAX_SIZE
+    config["model"]["obs_shape"] = config["observation"]["shape"] = [6, huge, huge]
+    with pytest.raises(CheckpointError, match=rf"images of model\.obs_shape \(6, {huge}, {huge}\)"):
         load_bytes(tmp_path, with_config(data, config))
 
 
