@@ -358,7 +358,7 @@ def load_checkpoint(
                               "(its header has no 'latentwrap' config)")
     try:
         config = json.loads(metadata["latentwrap"])
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
         raise CheckpointError(f"the config in {file} is not valid JSON: {exc}") from exc
     # Everything is checked against the header before a tensor is read or a module allocated.
     validate_config(config, file)

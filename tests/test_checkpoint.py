@@ -236,6 +236,8 @@ def test_header_problems_are_refused(tmp_path: Path) -> None:
         load_checkpoint(write_crafted(tmp_path / "json.safetensors", "{not json"))
     with pytest.raises(CheckpointError, match="is not a JSON object"):
         load_checkpoint(write_crafted(tmp_path / "list.safetensors", [1, 2]))
+    with pytest.raises(CheckpointError, match="is not valid JSON: maximum recursion depth"):
+        load_checkpoint(write_crafted(tmp_path / "deep.safetensors", "[" * 10**5 + "]" * 10**5))
 
 
 def test_config_that_does_not_match_the_tensors_is_refused(saved, tmp_path: Path) -> None:
