@@ -100,12 +100,16 @@ def load_policy(ckpt: str | os.PathLike | Checkpoint) -> tuple[Actor, Critic]:
     try:
         hidden = int(parts["actor"]["trunk.0.weight"].shape[0])
         separate = any(k.startswith("trunk2.") for k in parts["critic"])
-        actor = Actor(latent, action, hidden)
-        critic = Critic(latent, action, hidden, separate_trunks=separate)
+        device = next(ckpt.model.parameters()).device
+        # Built on the meta device, then given memory: no random initialisation (torch's global
+        # RNG is left as it was), and float32 whatever torch's default dtype is.
+        with torch.device("meta"):
+            actor = Actor(latent, action, hidden).float()
+            critic = Critic(latent, action, hidden, separate_trunks=separate).float()
+        actor, critic = actor.to_empty(device=device), critic.to_empty(device=device)
         actor.load_state_dict(parts["actor"])
         critic.load_state_dict(parts["critic"])
     except (KeyError, RuntimeError) as exc:
         raise ValueError(f"the checkpoint's actor/critic tensors do not match latentwrap's "
                          f"Actor/Critic ({exc}); was it written by another tool?") from exc
-    device = next(ckpt.model.parameters()).device
-    return actor.to(device).eval(), critic.to(device).eval()
+    return actor.eval(), critic.eval()
