@@ -12,6 +12,7 @@ import argparse
 import ast
 import dataclasses
 import difflib
+import functools
 import inspect
 import json
 import sys
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from pretrain.config import Config
 
-__all__ = ["main", "parse_args", "field_docs"]
+__all__ = ["checked_args", "main", "parse_args", "field_docs"]
 
 _TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
 
@@ -72,6 +73,7 @@ def _default(f: dataclasses.Field) -> object:
     return f.default
 
 
+@functools.cache  # read once per process: the source is parsed with ast
 def _fields_help() -> str:
     """The help's list of every Config field: ``name: type = default`` and its docstring."""
     docs = field_docs()
@@ -219,14 +221,16 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
     args = p.parse_args(argv)
 
     values: dict[str, object] = {}
+    fields = {f.name: f for f in dataclasses.fields(Config)}
     if args.resume:
-        out = Path(args.out or Config().out)
-        saved = out / "config.json"
+        saved = Path(args.out or Config().out) / "config.json"
         if saved.is_file():
-            values.update(json.loads(saved.read_text()))
+            try:
+                values.update(_saved_config(saved, fields))
+            except ValueError as exc:
+                p.error(f"cannot resume: {exc}")
             # a run begun before evaluations took new starts keeps its fixed ones
             values.setdefault("eval_fixed_starts", True)
-    fields = {f.name: f for f in dataclasses.fields(Config)}
     for item in args.set:
         try:
             name, value = _set_value(item, fields)
@@ -245,20 +249,91 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
     return Config(**values), args.resume, not args.no_progress
 
 
+def _saved_config(path: Path, fields: dict[str, dataclasses.Field]) -> dict[str, object]:
+    """The fields a run's ``config.json`` holds.
+
+    Raises:
+        ValueError: If it is not JSON, not an object, or holds fields Config does not know.
+    """
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not a readable JSON file ({exc}); restore it, or start "
+                         "the run again without --resume") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path} holds {type(saved).__name__}, not the JSON object "
+                         "`python -m pretrain` writes; restore it")
+    unknown = sorted(set(saved) - set(fields))
+    if unknown:
+        raise ValueError(f"{path} has field(s) {str(unknown)[:200]} that no pretraining "
+                         "config has; was it written by another program? Restore it, or start "
+                         "the run again without --resume")
+    return saved
+
+
+def _error(exc: BaseException) -> str:
+    """One ``error:`` line for an exception (a multi-line message is joined)."""
+    return "error: " + " ".join(str(exc).split())
+
+
+def checked_args(argv: Sequence[str] | None = None) -> tuple[Config, bool, bool]:
+    """:func:`parse_args`, then every check that needs no env and no model
+    (:func:`pretrain.preflight.check_run`): a bad input prints one ``error:`` line to stderr and
+    exits with code 2.
+
+    Example:
+        >>> checked_args(["--env", "Pendulum-v1", "--set", "lr=inf"])
+        Traceback (most recent call last):
+        ...
+        SystemExit: 2
+    """
+    cfg, resume, progress = parse_args(argv)
+    from pretrain.preflight import check_run  # after parsing: --help needs no torch
+
+    try:
+        check_run(cfg, resume=resume)
+    except (FileNotFoundError, ValueError, TypeError) as exc:
+        print(_error(exc), file=sys.stderr)
+        raise SystemExit(2) from None
+    return cfg, resume, progress
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the CLI; returns the process exit code (the ``latentwrap-pretrain`` entry point)."""
-    cfg, resume, progress = parse_args(argv)  # before the heavy imports: --help is quick
+    """Runs the CLI; returns the process exit code (the ``latentwrap-pretrain`` entry point).
+
+    Exit codes: 0 done, 2 bad input (one ``error:`` line), 3 a NaN/inf loss, 130 interrupted.
+    """
+    try:
+        cfg, resume, progress = checked_args(argv)
+    except SystemExit as exc:
+        if exc.code != 2:  # --help
+            raise
+        return 2
+    import gymnasium as gym
+
     from pretrain.agent import NonFiniteLossError
     from pretrain.trainer import Trainer
 
     try:
         trainer = Trainer(cfg, resume=resume, progress=progress)
+    except (RuntimeError, KeyError) as exc:
+        if not resume:
+            raise
+        # a resume state whose tensors do not fit this run's model, optimisers or buffer
+        print(_error(f"cannot resume {cfg.out}: its resume state does not fit this run "
+                     f"({type(exc).__name__}: {exc}); start again without --resume"),
+              file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError, TypeError, gym.error.Error) as exc:
+        print(_error(exc), file=sys.stderr)
+        return 2
+    try:
         result = trainer.run()
     except NonFiniteLossError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
     except (FileNotFoundError, ValueError, TypeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(_error(exc), file=sys.stderr)
         return 2
     print(json.dumps({**result, "out": str(trainer.out)}))
     return 130 if result["interrupted"] else 0

@@ -11,6 +11,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,6 +64,13 @@ def default_preset(env_id: str) -> str:
     if task.split("-")[0] in ("dog", "humanoid"):
         return "hard"
     return "medium"
+
+#: Fields that must be > 0 (sizes, counts, rates) and >= 0 (weights, stds, counts that may be 0).
+_POSITIVE = ("steps", "batch_size", "horizon", "n_step", "update_every", "eval_every",
+             "hidden_dim", "eval_episodes", "latent_dim", "action_repeat", "threads", "lr",
+             "grad_clip", "image_size", "frame_stack")
+_NON_NEGATIVE = ("seed", "seed_episodes", "weight_decay", "std_clip", "std_init", "std_final",
+                 "std_duration", "state_coef", "reward_coef", "camera_id")
 
 
 @dataclass
@@ -180,7 +188,12 @@ class Config:
     """MPPIController overrides for dynamics mode (horizon, population, elites, iterations...)."""
 
     def resolved(self) -> Config:
-        """A copy with every ``None`` default filled from the task's preset."""
+        """A copy with every ``None`` default filled from the task's preset.
+
+        Raises:
+            TypeError, ValueError: As :meth:`validate`, for this config or the resolved one.
+        """
+        self.check_types()
         preset = self.preset or default_preset(self.env)
         if preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
@@ -205,31 +218,52 @@ class Config:
         cfg.validate()
         return cfg
 
-    def validate(self) -> None:
-        """Raises ``TypeError`` / ``ValueError`` naming the first field with a wrong type or an
-        impossible value."""
+    def check_types(self) -> None:
+        """Raises ``TypeError`` naming the first field whose value is not of its declared type
+        (a bool is not an int, ``"false"`` is not a bool; an int is a float)."""
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            kind = str(f.type).split(" ")[0]
-            if value is None and "None" in str(f.type):
+            declared = str(f.type)
+            if value is None and "None" in declared:
                 continue
+            kind = declared.split(" ")[0].split("[")[0]
             if kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
                 raise TypeError(f"{f.name} must be an int, got {type(value).__name__} "
                                 f"{value!r}; write e.g. {f.name}=10_000, not 1e4")
-            if kind == "float" and (isinstance(value, bool)
-                                    or not isinstance(value, (int, float))):
-                raise TypeError(f"{f.name} must be a float, got {type(value).__name__} "
-                                f"{value!r}")
-        positive = ("steps", "batch_size", "horizon", "n_step", "update_every", "eval_every",
-                    "hidden_dim", "eval_episodes", "latent_dim", "action_repeat", "threads",
-                    "lr", "grad_clip")
-        for name in positive:
+            ok = {"float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+                  "bool": lambda v: isinstance(v, bool), "str": lambda v: isinstance(v, str),
+                  "dict": lambda v: isinstance(v, dict)}.get(kind, lambda v: True)
+            if not ok(value):
+                words = {"float": "a number", "bool": "true or false", "str": "text",
+                         "dict": "a JSON object"}[kind]
+                raise TypeError(f"{f.name} must be {declared} ({words}), got "
+                                f"{type(value).__name__} {value!r}")
+        bad = [k for k in self.planner if not isinstance(k, str)]
+        if bad:
+            raise TypeError(f"planner keys must be MPPIController argument names, got {bad}")
+
+    def validate(self) -> None:
+        """Raises ``TypeError`` / ``ValueError`` naming the first field with a wrong type or an
+        impossible value: every float finite, sizes and rates positive, weights and stds
+        non-negative, discounts in range, so a run never starts with values that can only end
+        in NaN losses or a crash.
+
+        Example:
+            >>> Config(lr=float("inf")).validate()
+            Traceback (most recent call last):
+            ...
+            ValueError: lr must be a finite number, got inf
+        """
+        self.check_types()
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value}")
+        for name in _POSITIVE:
             value = getattr(self, name)
             if value is not None and value <= 0:
                 raise ValueError(f"{name} must be positive, got {value}")
-        non_negative = ("seed_episodes", "weight_decay", "std_clip", "std_init", "std_final",
-                        "std_duration", "state_coef", "reward_coef")
-        for name in non_negative:
+        for name in _NON_NEGATIVE:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -240,6 +274,12 @@ class Config:
                 raise ValueError(f"{name} must be in {interval}, got {value}")
         if self.loss not in ("cosine", "mse"):
             raise ValueError(f"loss must be 'cosine' or 'mse', got {self.loss!r}")
+        if self.mode not in ("ddpg", "dynamics"):
+            raise ValueError(f"mode must be 'ddpg' or 'dynamics', got {self.mode!r}")
+        if not self.env:
+            raise ValueError("env must be a Gymnasium id, got ''")
+        if not self.out:
+            raise ValueError("out must be a directory, got ''")
 
     @property
     def precision(self) -> str:

@@ -20,10 +20,20 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-__all__ = ["save_state", "load_state", "optimizer_to_tensors", "optimizer_from_tensors"]
+__all__ = ["ResumeStateError", "check_state", "save_state", "load_state",
+           "optimizer_to_tensors", "optimizer_from_tensors"]
+
+#: What every resume state holds: its ``meta`` keys and the tensors outside the modules.
+_META_KEYS = ("config", "optimizers", "counters", "np_random")
+_COUNTERS = ("env_step", "agent_step", "episode")
+_TENSORS = ("rng.generator", "rng.torch")
+
+
+class ResumeStateError(ValueError):
+    """A resume state that cannot be read (damaged, truncated, or not one at all)."""
 
 
 def save_state(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict) -> None:
@@ -42,11 +52,75 @@ def save_state(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: 
 
 
 def load_state(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Inverse of :func:`save_state`."""
-    with safe_open(str(path), framework="pt") as f:
-        meta = json.loads((f.metadata() or {})["meta"])
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    """Inverse of :func:`save_state`.
+
+    Raises:
+        ResumeStateError: If the file is not safetensors with a JSON ``meta`` (named).
+    """
+    meta = _read_meta(path)[0]
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise _error(path, f"its tensors cannot be read ({exc})") from None
     return tensors, meta
+
+
+def _read_meta(path: str | os.PathLike) -> tuple[Any, set[str]]:
+    """The header's JSON ``meta`` and the tensor names, without reading any tensor."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header, names = f.metadata() or {}, set(f.keys())
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise _error(path, f"not a safetensors file ({exc})") from None
+    if "meta" not in header:
+        raise _error(path, "its header has no 'meta' entry")
+    try:
+        return json.loads(header["meta"]), names
+    except json.JSONDecodeError as exc:
+        raise _error(path, f"its meta is not valid JSON ({exc})") from None
+
+
+def check_state(path: str | os.PathLike) -> dict[str, Any]:
+    """Reads a pretraining run's resume state's header only and checks it: safetensors, with a
+    JSON ``meta`` that holds the config, counters, optimiser and RNG states, and the RNG tensors.
+
+    Returns:
+        The ``meta`` object.
+
+    Raises:
+        ResumeStateError: Naming what is wrong, e.g. ``not a safetensors file``.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.NamedTemporaryFile(suffix=".safetensors") as f:
+        ...     _ = f.write(b"garbage")
+        ...     _ = f.flush()
+        ...     check_state(f.name)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        pretrain.resume.ResumeStateError: ... is not a readable resume state: not a safetensors...
+    """
+    meta, names = _read_meta(path)
+    if not isinstance(meta, dict):
+        raise _error(path, f"its meta is not a JSON object: {meta!r:.60}")
+    missing = [k for k in _META_KEYS if k not in meta]
+    if missing:
+        raise _error(path, f"its meta lacks {missing}")
+    counters = meta["counters"]
+    if not isinstance(meta["config"], dict) or not isinstance(counters, dict) or any(
+            isinstance(counters.get(k), bool) or not isinstance(counters.get(k), int)
+            or counters[k] < 0 for k in _COUNTERS):
+        raise _error(path, f"its config or counters are damaged (counters: {counters!r:.80})")
+    lacking = [k for k in _TENSORS if k not in names]
+    if lacking:
+        raise _error(path, f"it lacks the tensors {lacking}")
+    return meta
+
+
+def _error(path: str | os.PathLike, why: str) -> ResumeStateError:
+    return ResumeStateError(f"{path} is not a readable resume state: {why}; start the run "
+                            "again without --resume (in a new --out), or restore the file")
 
 
 def optimizer_to_tensors(prefix: str, optim: torch.optim.Optimizer

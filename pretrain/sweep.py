@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import struct
@@ -174,9 +175,11 @@ def parse_args(argv: Sequence[str] | None = None) -> SweepOptions | Path:
         if flag in _OWN:
             p.error(f"{flag} is set per run by the sweep" + (f"; {_OWN[flag]}" if _OWN[flag]
                                                              else ""))
-    if args.cpus_per_run <= 0 or args.gpus_per_run < 0 or args.max_retries < 0:
-        p.error("--cpus-per-run must be > 0, --gpus-per-run and --max-retries >= 0; got "
-                f"{args.cpus_per_run}, {args.gpus_per_run}, {args.max_retries}")
+    if not (0 < args.cpus_per_run < math.inf and 0 <= args.gpus_per_run < math.inf
+            and args.max_retries >= 0 and 0 < args.poll < math.inf):
+        p.error("--cpus-per-run and --poll must be finite and > 0, --gpus-per-run finite and "
+                f">= 0, --max-retries >= 0; got {args.cpus_per_run}, {args.poll}, "
+                f"{args.gpus_per_run}, {args.max_retries}")
     if len(set(args.seed)) != len(args.seed):
         p.error(f"--seed lists a seed twice: {args.seed}")
     names = [task_dir_name(env) for env in args.env]
@@ -184,10 +187,15 @@ def parse_args(argv: Sequence[str] | None = None) -> SweepOptions | Path:
         p.error(f"--env names one task directory twice: {names}")
     rest = [item for item in rest if item != "--no-progress"]
     steps = {}
+    from pretrain.preflight import check_out
+
+    # Env ids and devices are the workers' to check: a cluster's workers may have packages
+    # and GPUs this machine lacks.
     for env in args.env:  # the settings' errors now, not once per run in the workers
         cfg, _, _ = pipeline_args([*rest, "--env", env])
         try:
             steps[env] = cfg.resolved().steps
+            check_out(Path(args.out))
         except (TypeError, ValueError) as exc:
             p.error(str(exc))
     return SweepOptions(envs=list(args.env), seeds=list(args.seed), out=Path(args.out),

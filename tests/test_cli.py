@@ -312,3 +312,101 @@ def test_resuming_a_run_from_before_new_evaluation_starts_keeps_its_fixed_starts
     (tmp_path / "new" / "config.json").write_text(json.dumps(new))
     cfg, _, _ = parse_args(["--resume", "--out", str(tmp_path / "new")])
     assert cfg.eval_fixed_starts is False
+
+
+# ------------------------------------------------------------------ bad input: one error line
+def assert_one_error_line(capsys: pytest.CaptureFixture, argv: list[str], pattern: str) -> None:
+    """``argv`` is refused before anything is built: exit 2, one ``error:`` line naming it."""
+    from pretrain.__main__ import checked_args
+
+    with pytest.raises(SystemExit) as exc:
+        checked_args(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2, err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "Traceback" not in err, err
+    assert re.search(pattern, errors[0]), errors[0]
+
+
+def test_bad_inputs_are_refused_before_the_env_is_built(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    env = ["--env", "Pendulum-v1", "--out", str(tmp_path / "run")]
+    for argv, pattern in [
+        (["--env", "Nope-v0", "--out", str(tmp_path)], r"unknown env id 'Nope-v0'"),
+        (["--env", "Pendulum-v1", "--out", str(a_file)], r"--out .*a_file is a file"),
+        (["--env", "Pendulum-v1", "--out", str(a_file / "x")], r"a_file is a file"),
+        ([*env, "--device", "tpu"], r"device 'tpu' is not a torch device"),
+        ([*env, "--device", "cuda:7"], r"device 'cuda:7' is not available"),
+        ([*env, "--set", "lr=inf"], r"error: lr must be a finite number, got inf"),
+        ([*env, "--set", "grad_clip=nan"], r"error: grad_clip must be a finite number"),
+        ([*env, "--set", "std_clip=-1"], r"std_clip must be >= 0"),
+        ([*env, "--set", "seed=-3"], r"seed must be >= 0"),
+        ([*env, "--mode", "dynamics", "--set", 'planner={"horizn": 3}'],
+         r"MPPIController takes no argument\(s\) \['horizn'\]"),
+    ]:
+        assert_one_error_line(capsys, argv, pattern)
+    assert not (tmp_path / "run").exists()  # nothing was written
+
+
+@pytest.mark.parametrize(("content", "pattern"), [
+    ("{not json", r"cannot resume: .*config.json is not a readable JSON file"),
+    ("[1, 2]", r"config.json holds list, not the JSON object"),
+    ('{"learning_rate": 0.1}', r"has field\(s\) \['learning_rate'\] that no pretraining config"),
+    ('{"lr": "fast"}', r"lr must be float \(a number\), got str 'fast'"),
+    ('{"bf16": "false"}', r"bf16 must be bool \(true or false\), got str 'false'"),
+])
+def test_resume_with_a_foreign_or_garbage_config_exits_2(tmp_path: Path, content: str,
+                                                        pattern: str,
+                                                        capsys: pytest.CaptureFixture) -> None:
+    (tmp_path / "config.json").write_text(content)
+    assert_one_error_line(capsys, ["--resume", "--out", str(tmp_path)], pattern)
+
+
+def test_resume_with_a_corrupt_resume_state_exits_2(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    from pretrain.resume import save_state
+
+    cfg = Config(env="Pendulum-v1", out=str(tmp_path)).to_dict()
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    state = tmp_path / RESUME_FILE
+    argv = ["--resume", "--out", str(tmp_path)]
+    state.write_bytes(b"\x00" * 5)
+    assert_one_error_line(capsys, argv, r"is not a readable resume state: not a safetensors")
+    save_state(state, {"w": torch.zeros(2)}, {"step": 1})
+    assert_one_error_line(capsys, argv, r"its meta lacks \['config', 'optimizers'")
+    good = {"config": cfg, "optimizers": {}, "np_random": {},
+            "counters": {"env_step": 0, "agent_step": 0, "episode": 0}}
+    save_state(state, {"w": torch.zeros(2)}, good)
+    assert_one_error_line(capsys, argv, r"it lacks the tensors \['rng.generator', 'rng.torch'\]")
+    data = state.read_bytes()
+    state.write_bytes(data[: len(data) // 2])  # truncated
+    assert_one_error_line(capsys, argv, r"not a readable resume state")
+
+
+def test_resume_state_that_does_not_fit_the_model_exits_2(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture) -> None:
+    from pretrain.resume import save_state
+
+    cfg = Config(env="Pendulum-v1", out=str(tmp_path), hidden_dim=16,
+                 latent_dim=8).resolved().to_dict()
+    meta = {"config": cfg, "optimizers": {}, "np_random": {},
+            "counters": {"env_step": 0, "agent_step": 0, "episode": 0}}
+    save_state(tmp_path / RESUME_FILE, {"rng.generator": torch.Generator().get_state(),
+                                        "rng.torch": torch.get_rng_state(),
+                                        "model.encoder.0.weight": torch.zeros(1)}, meta)
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    code = main(["--resume", "--out", str(tmp_path), "--no-progress", "--threads", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert re.search(r"error: cannot resume .*: its resume state does not fit this run", err), err
+
+
+def test_unknown_env_id_is_one_line_in_a_real_process(tmp_path: Path) -> None:
+    proc = subprocess.run(pretrain_cmd("--env", "Nope-v0", "--out", str(tmp_path)),
+                          capture_output=True, text=True, timeout=120, env=child_env())
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: unknown env id 'Nope-v0': Environment `Nope` doesn't exist. Did you mean: "
+        "`Hopper`?"], proc.stderr
