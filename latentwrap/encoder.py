@@ -145,10 +145,12 @@ class LatentEncoder:
             column = int(np.flatnonzero(~np.isfinite(flat)).min() % self.spec.shape[-1])
             entry = _entry_of(self.spec.key_shapes, self.spec.keys, column)
             what = "observation" if entry is None else f"observation entry {entry!r}"
+            # the planner has no check_finite switch: a NaN state cannot be planned from
+            hint = "" if where == "MPPIController" else (
+                ", or pass check_finite=False to encode it anyway")
             raise ValueError(
                 f"{where}: {what} contains NaN or inf (or a value beyond float32's range), "
-                "which would give a meaningless latent; fix the env, or pass "
-                "check_finite=False to encode it anyway"
+                f"which would give a meaningless latent; fix the env{hint}"
             )
         return flat
 

@@ -13,6 +13,7 @@ import torch
 
 from latentwrap import planner_settings
 from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from latentwrap.envs import make_env_from_checkpoint
 from latentwrap.model import WorldModel
 from latentwrap.mppi import MPPIController
 from latentwrap.policy import Actor, Critic
@@ -273,3 +274,13 @@ def test_observation_errors_name_the_controller(pendulum_ckpt) -> None:
         planner.act(np.zeros(3, complex))
     with pytest.raises(ValueError, match="MPPIController: observation contains NaN"):
         planner.act(np.array([0.0, math.nan, 0.0], np.float32))
+
+
+def test_a_nan_observation_is_refused_with_a_fix_the_planner_has() -> None:
+    planner = MPPIController.from_preset("cartpole-swingup", "realtime", seed=0)
+    obs, _ = make_env_from_checkpoint("cartpole-swingup").reset(seed=0)
+    obs = {k: np.array(v, dtype=np.float64) for k, v in obs.items()}
+    obs["position"][0] = np.nan
+    with pytest.raises(ValueError, match="MPPIController: observation entry 'position'") as info:
+        planner.act(obs)
+    assert "check_finite" not in str(info.value)  # the planner has no such switch
