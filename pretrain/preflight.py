@@ -22,6 +22,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
+from latentwrap import planner_settings
 from latentwrap.device import resolve_device
 from latentwrap.mppi import MPPIController
 from latentwrap.rendering import register_dm_control
@@ -60,6 +61,8 @@ def check_run(cfg: Config, *, resume: bool) -> Config:
     if unknown:
         raise ValueError(f"planner: MPPIController takes no argument(s) {unknown}; it takes "
                          f"{sorted(known)}")
+    # checked in every mode: a bad planner setting is refused even where no plan is made yet
+    planner_settings.check_settings(**{**planner_settings.DEFAULTS, **cfg.planner})
     return cfg
 
 

@@ -345,6 +345,10 @@ def test_bad_inputs_are_refused_before_the_env_is_built(tmp_path: Path,
         ([*env, "--set", "seed=-3"], r"seed must be >= 0"),
         ([*env, "--mode", "dynamics", "--set", 'planner={"horizn": 3}'],
          r"MPPIController takes no argument\(s\) \['horizn'\]"),
+        # planner settings are checked in DDPG mode too, where no plan is made during training
+        ([*env, "--set", 'planner={"horizon": -1}'], r"error: horizon must be >= 1, got -1"),
+        ([*env, "--mode", "dynamics", "--set", 'planner={"temperature": 1e39}'],
+         r"temperature must be at most .*float32's largest"),
     ]:
         assert_one_error_line(capsys, argv, pattern)
     assert not (tmp_path / "run").exists()  # nothing was written
