@@ -58,7 +58,9 @@ def edited(data: bytes, path: tuple, value: Any = ..., *, keep_digest: bool = Fa
 @pytest.mark.parametrize("file", REAL, ids=lambda p: p.stem)
 def test_the_shipped_checkpoints_load_with_their_actor_and_critic(file: Path) -> None:
     ckpt = load_checkpoint(file)
-    assert ckpt.config["storage_dtype"] == "bfloat16" and "sha256" not in ckpt.config
+    assert ckpt.config["storage_dtype"] == "bfloat16"
+    # Older files carry no digest; a file that carries one had it checked by the load above.
+    assert len(ckpt.config.get("sha256", "0" * 64)) == 64
     assert torch.isfinite(latents(ckpt)).all()
     actor, critic = load_policy(ckpt)
     z = latents(ckpt)
