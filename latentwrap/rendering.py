@@ -121,6 +121,10 @@ def _probe(backend: str) -> bool:
     return done.returncode == 0 and bool(lines) and lines[-1] == backend
 
 
+def _has_dm_control() -> bool:
+    return importlib.util.find_spec("dm_control") is not None
+
+
 def select_gl_backend(candidates: tuple[str, ...] = GL_BACKENDS) -> str:
     """Chooses dm_control's/MuJoCo's GL backend by setting ``MUJOCO_GL``, and returns it.
 
@@ -128,7 +132,10 @@ def select_gl_backend(candidates: tuple[str, ...] = GL_BACKENDS) -> str:
 
     1. dm_control's renderer already imported: its backend is fixed; returned as is.
     2. ``MUJOCO_GL`` already set (by the user, or inherited from a parent that probed): kept.
-    3. Else each of ``candidates`` is tried in a subprocess that creates a GL context; the first
+    3. dm_control not installed (no ``dmc`` extra): nothing to probe with, so ``MUJOCO_GL``
+       stays unset (MuJoCo's own renderer, as Gymnasium's MuJoCo envs use it, chooses) and
+       ``"unset"`` is returned.
+    4. Else each of ``candidates`` is tried in a subprocess that creates a GL context; the first
        that works is set. If none does, ``"disable"`` is set (rendering raises, state envs work)
        and a ``RuntimeWarning`` names the packages to install.
 
@@ -136,13 +143,16 @@ def select_gl_backend(candidates: tuple[str, ...] = GL_BACKENDS) -> str:
         candidates: Backends to try, in order.
 
     Returns:
-        The backend name (``"egl"``, ``"osmesa"``, ``"disable"``, or what the user set).
+        The backend name (``"egl"``, ``"osmesa"``, ``"disable"``, what the user set, or
+        ``"unset"``).
     """
     rendering = sys.modules.get("dm_control._render")
     if rendering is not None:
         return str(rendering.BACKEND)
     if "MUJOCO_GL" in os.environ:
         return os.environ["MUJOCO_GL"]
+    if not _has_dm_control():
+        return "unset"
     for backend in candidates:
         if _probe(backend):
             os.environ["MUJOCO_GL"] = backend

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -143,3 +144,36 @@ def test_the_blocked_dmc_imports_really_fail() -> None:
         import shimmy
     """)
     assert done.returncode != 0 and "shimmy" in done.stderr
+
+
+def test_without_the_dmc_extra_a_dmc_test_is_skipped_and_other_failures_stay(
+        tmp_path: Path) -> None:
+    # the root conftest.py turns require_dmc's error into a skip, only that error, and only
+    # while the extra is absent: the suite then runs on a Python without the extra
+    shutil.copy(ROOT / "conftest.py", tmp_path)  # the hook under test, beside the cases
+    (tmp_path / "test_cases.py").write_text(textwrap.dedent('''
+        from latentwrap import make_env
+
+        def test_builds_a_dmc_env():
+            make_env("dm_control/cartpole-swingup-v0")
+
+        def test_a_missing_module_of_another_kind():
+            import a_module_that_does_not_exist  # noqa: F401
+
+        def test_fails():
+            assert make_env("Pendulum-v1").observation_space.shape == (4,)
+
+        def dmc_doctest():
+            """
+            >>> make_env("dm_control/cartpole-swingup-v0")
+            """
+    '''))
+    done = _run_without_dmc(f"""
+        import pytest
+        sys.exit(pytest.main(["-q", "-rs", "-p", "no:cacheprovider", "--doctest-modules",
+                              "--rootdir", {str(ROOT)!r}, "-c", {str(ROOT / "pyproject.toml")!r},
+                              {str(tmp_path / "test_cases.py")!r}]))
+    """)
+    summary = done.stdout.strip().splitlines()[-1]
+    assert "2 failed" in summary and "2 skipped" in summary, done.stdout[-3000:]
+    assert done.stdout.count("needs the dmc extra") == 2, done.stdout[-3000:]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes.util
+import importlib.util
 import os
 import subprocess
 import sys
@@ -286,6 +287,7 @@ def fresh_gl(monkeypatch: pytest.MonkeyPatch) -> Callable[[Callable[[str], bool]
     """Makes select_gl_backend act as before dm_control's import, with a fake probe."""
     monkeypatch.delitem(sys.modules, "dm_control._render", raising=False)
     monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(pixels_module, "_has_dm_control", lambda: True)
 
     def install(works: Callable[[str], bool]) -> list[str]:
         tried: list[str] = []
@@ -298,6 +300,15 @@ def fresh_gl(monkeypatch: pytest.MonkeyPatch) -> Callable[[Callable[[str], bool]
         return tried
 
     return install
+
+
+def test_without_dm_control_nothing_is_probed_and_mujoco_gl_stays_unset(
+        fresh_gl: Callable, monkeypatch: pytest.MonkeyPatch) -> None:
+    # MuJoCo's own renderer (Gymnasium's MuJoCo envs) then chooses; no "disable" is forced on it
+    tried = fresh_gl(lambda backend: True)
+    monkeypatch.setattr(pixels_module, "_has_dm_control", lambda: False)
+    assert select_gl_backend() == "unset" and tried == []
+    assert "MUJOCO_GL" not in os.environ
 
 
 def test_select_gl_backend_prefers_egl_then_osmesa(fresh_gl: Callable) -> None:
@@ -328,6 +339,8 @@ def test_select_gl_backend_keeps_the_users_choice(
 
 
 @pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None, reason="needs libosmesa6")
+@pytest.mark.skipif(importlib.util.find_spec("dm_control") is None,
+                    reason="needs the dmc extra (pip install 'latentwrap[dmc]'): dm_control probes")
 def test_real_fallback_to_osmesa_when_egl_is_broken() -> None:
     # Without a vendor library, libglvnd's EGL cannot initialise; OSMesa still renders.
     # (dm_control's EGL renderer, imported by this process, set PYOPENGL_PLATFORM=egl.)
