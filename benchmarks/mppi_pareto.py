@@ -12,6 +12,10 @@ checkpoint: return against ms per action, the non-dominated configurations joine
 ``--mark`` (the preset chosen for speed) starred, 90% of the paper setting's return and the
 ``--budget-ms`` line drawn.
 
+Rows of earlier runs in ``--out`` stay (``--fresh`` starts anew), and the CSV is rewritten after
+each configuration, so the evidence can be gathered a few configurations at a time: a
+configuration measured again replaces its row, and the plots show every row of the CSV.
+
 Usage:
     python benchmarks/mppi_pareto.py CKPT [CKPT ...] [--episodes 10] [--max-steps N]
         [--configs paper,fast,realtime,...] [--out results/mppi_pareto] [--threads 1]
@@ -127,6 +131,32 @@ def measure(ckpt: Checkpoint, config: str, episodes: int, max_steps: int | None
     }
 
 
+def with_fractions(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``rows`` with ``fraction_of_paper`` set from each checkpoint's paper-setting row."""
+    paper = {r["checkpoint"]: float(r["return_mean"]) for r in rows if r["config"] == "paper"}
+    for row in rows:
+        base = paper.get(row["checkpoint"])
+        row["fraction_of_paper"] = f"{float(row['return_mean']) / base:.4f}" if base else ""
+    return rows
+
+
+def read_rows(table: Path) -> list[dict[str, Any]]:
+    """The rows of an earlier run's CSV."""
+    with open(table, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def write_rows(table: Path, rows: list[dict[str, Any]]) -> None:
+    """Writes ``rows`` (fractions recomputed), checkpoint by checkpoint, via a temporary file."""
+    rows = sorted(with_fractions(rows), key=lambda r: r["checkpoint"])  # stable: configs in order
+    tmp = table.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, table)
+
+
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     """Indices of the non-dominated ``(ms, return)`` points (no other is as fast and as good,
     and strictly better in one), fastest first."""
@@ -186,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mark", default="realtime", help="configuration starred in the plots")
     parser.add_argument("--budget-ms", type=float, default=20.0,
                         help="latency budget drawn in the plots")
+    parser.add_argument("--fresh", action="store_true",
+                        help="start the CSV anew (default: keep the rows of earlier runs)")
     args = parser.parse_args(argv)
     configs = [c for c in args.configs.split(",") if c]
     unknown = [c for c in configs if c not in CONFIGS]
@@ -204,29 +236,27 @@ def main(argv: list[str] | None = None) -> int:
           f"{machine['torch_version']}, {machine['threads']} threads, git revision "
           f"{machine['git_revision']}")
     table = out / "mppi_pareto.csv"
-    all_rows = []
+    # rows of earlier runs stay, so the evidence can be measured a few configurations at a time;
+    # a configuration measured again replaces its row
+    all_rows = [] if args.fresh or not table.is_file() else read_rows(table)
+    names = []
     for arg in args.checkpoints:
         ckpt, name = load_checkpoint(arg), checkpoint_name(arg)
-        rows = []
+        names.append(name)
         for config in configs:
             row = {"checkpoint": name, **machine, **measure(ckpt, config, args.episodes,
                                                              args.max_steps)}
             row["load_average"] = load_average()
-            rows.append(row)
+            all_rows = [r for r in all_rows if (r["checkpoint"], r["config"]) != (name, config)]
+            all_rows.append(row)
             print(f"{name} {config}: {row['ms_per_action_mean']:.2f} ms/action, return "
                   f"{row['return_mean']:.1f} ± {row['return_std']:.1f} ({row['returns']})",
                   flush=True)
-        paper = next((r for r in rows if r["config"] == "paper"), None)
-        for row in rows:
-            row["fraction_of_paper"] = (f"{row['return_mean'] / paper['return_mean']:.4f}"
-                                        if paper and paper["return_mean"] else "")
+            write_rows(table, all_rows)  # an interrupted run keeps what it finished
+    for name in names:
+        rows = [r for r in all_rows if r["checkpoint"] == name]
         plot(rows, name, out / f"mppi_pareto_{name}.png", args.mark, args.budget_ms)
-        all_rows += rows
-    with open(table, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(all_rows)
-    print(f"wrote {table} and {len(args.checkpoints)} plot(s) in {out}")
+    print(f"wrote {table} and {len(names)} plot(s) in {out}")
     return 0
 
 

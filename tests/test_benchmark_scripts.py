@@ -371,3 +371,16 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     assert "pend realtime:" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         mppi_pareto.main([str(tmp_path / "pend"), "--configs", "nope"])
+
+    # a later run adds its configurations to the CSV and replaces the ones it measures again
+    configs = "paper,fast"
+    merged = run(tmp_path / "a")
+    assert sorted(r["config"] for r in merged) == ["fast", "p64x8x2", "paper", "realtime"]
+    kept = {r["config"]: r for r in merged}
+    assert kept["realtime"]["returns"] == rows[1]["returns"]
+    assert kept["realtime"]["fraction_of_paper"] == (
+        f"{float(rows[1]['return_mean']) / float(kept['paper']['return_mean']):.4f}")
+    assert mppi_pareto.main([str(tmp_path / "pend"), "--episodes", "1", "--max-steps", "2",
+                             "--configs", "fast", "--out", str(tmp_path / "a"), "--fresh"]) == 0
+    with open(tmp_path / "a" / "mppi_pareto.csv", newline="") as f:
+        assert [r["config"] for r in csv.DictReader(f)] == ["fast"]
