@@ -55,6 +55,7 @@ from safetensors.torch import save_file
 from latentwrap._version import __version__
 from latentwrap.actions import require_box_actions
 from latentwrap.checkpoint_schema import (
+    FIX,
     FORMAT_VERSION,
     STORAGE_DTYPES,
     check_digest,
@@ -244,7 +245,8 @@ def save_checkpoint(
 
     Raises:
         TypeError: For a non-Box action space or a non-string ``storage_dtype``.
-        ValueError: For another ``storage_dtype``.
+        ValueError: For another ``storage_dtype``, or a checkpoint that would not load (a
+            config field out of range, extra tensors of the wrong shape); nothing is written.
     """
     require_box_actions(action_space, "save_checkpoint")
     config = checkpoint_config(
@@ -258,6 +260,12 @@ def save_checkpoint(
             raise ValueError(f"extra tensor names must not start with 'model.', got {name!r}")
         all_tensors[name] = value
     return _write(path, all_tensors, config, storage_dtype)
+
+
+#: safetensors' dtype codes, as a file's header states them
+_DTYPE_CODES = {torch.float64: "F64", torch.float32: "F32", torch.float16: "F16",
+                torch.bfloat16: "BF16", torch.int64: "I64", torch.int32: "I32",
+                torch.int16: "I16", torch.int8: "I8", torch.uint8: "U8", torch.bool: "BOOL"}
 
 
 def _write(
@@ -280,6 +288,16 @@ def _write(
     config["sha256"] = digest(config, all_tensors)
 
     file = _resolve_file(path)
+    # what load_checkpoint checks before reading a tensor, checked before anything is written
+    header = {k: (_DTYPE_CODES.get(v.dtype, str(v.dtype)), tuple(v.shape))
+              for k, v in all_tensors.items()}
+    try:
+        validate_config(config, file)
+        check_header(header, config, file)
+    except CheckpointError as exc:
+        problem = str(exc).replace(f"; {FIX}", "")  # the load-time advice does not apply here
+        raise ValueError(f"save_checkpoint wrote nothing: the checkpoint would not load, as "
+                         f"{problem}; fix the argument that sets it") from None
     file.parent.mkdir(parents=True, exist_ok=True)
     # A unique temp name beside the target. safetensors writes its files 0600; give the
     # checkpoint the permissions a plain new file gets under the user's umask instead.

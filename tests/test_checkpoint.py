@@ -137,6 +137,23 @@ def test_save_rejects_bad_arguments(tmp_path: Path) -> None:
     assert not (tmp_path / "latentwrap.safetensors").exists()
 
 
+@pytest.mark.parametrize(("kwargs", "named"), [
+    ({"action_repeat": 0}, "env.action_repeat must be an int from 1"),
+    ({"env_steps": -5}, "training.env_steps must be an int from 0"),
+    ({"tensors": {"actor.trunk.0.weight": torch.zeros(3, 3)}}, "actor tensors .* do not match"),
+])
+def test_save_refuses_a_checkpoint_that_would_not_load(tmp_path: Path, kwargs: dict,
+                                                       named: str) -> None:
+    # the loader's checks run before the write: the error names the field, nothing is written
+    model = WorldModel((3,), 1, latent_dim=4, hidden_dims=(8,))
+    box = spaces.Box(-1, 1, (3,))
+    with pytest.raises(ValueError, match=f"save_checkpoint wrote nothing: .*{named}") as caught:
+        save_checkpoint(tmp_path / "ckpt", model, observation_space=box,
+                        action_space=spaces.Box(-1, 1), **kwargs)
+    assert "undamaged copy" not in str(caught.value)  # load-time advice left out
+    assert not (tmp_path / "ckpt").exists()
+
+
 # ---------------------------------------------------------------------------------------------
 # Refusing bad input
 
