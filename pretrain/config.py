@@ -185,7 +185,9 @@ class Config:
     camera_id: int = 0
     """DMC camera rendered (with ``pixels``)."""
     planner: dict[str, Any] = field(default_factory=dict)
-    """MPPIController overrides for dynamics mode (horizon, population, elites, iterations...)."""
+    """MPPIController settings for dynamics mode (horizon, population, elites, iterations...);
+    ``"preset"`` names :meth:`MPPIController.from_preset`'s settings to start from, e.g.
+    ``{"preset": "fast"}`` (default: the paper's)."""
 
     def resolved(self) -> Config:
         """A copy with every ``None`` default filled from the task's preset.

@@ -57,12 +57,21 @@ def check_run(cfg: Config, *, resume: bool) -> Config:
                                     "without --resume")
         check_state(state)
     known = set(inspect.signature(MPPIController.__init__).parameters) - set(_PLANNER_OWN)
+    known.add("preset")  # MPPIController.from_preset's name for the settings to start from
     unknown = sorted(set(cfg.planner) - known)
     if unknown:
         raise ValueError(f"planner: MPPIController takes no argument(s) {unknown}; it takes "
                          f"{sorted(known)}")
+    settings = dict(cfg.planner)
+    preset = settings.pop("preset", "paper")
+    presets = planner_settings.PRESETS
+    if not isinstance(preset, str) or preset not in presets:
+        raise ValueError(f"planner: preset must be one of {sorted(presets)}, got {preset!r}")
+    settings = {**planner_settings.DEFAULTS, **presets[preset], **settings}
+    if settings["policy_guidance"] == "auto":  # decided by the checkpoint: either is valid
+        settings["policy_guidance"] = False
     # checked in every mode: a bad planner setting is refused even where no plan is made yet
-    planner_settings.check_settings(**{**planner_settings.DEFAULTS, **cfg.planner})
+    planner_settings.check_settings(**settings)
     return cfg
 
 

@@ -139,8 +139,10 @@ class Trainer:
         if cfg.mode == "dynamics":
             from latentwrap.mppi import MPPIController
 
-            self.planner = MPPIController(self._live_checkpoint(), device=self.device,
-                                          seed=cfg.seed, **cfg.planner)
+            settings = dict(cfg.planner)  # {"preset": "fast", ...} starts from a named preset
+            self.planner = MPPIController.from_preset(
+                self._live_checkpoint(), settings.pop("preset", "paper"), device=self.device,
+                seed=cfg.seed, **settings)
 
         self.last_eval: float | None = None
         self.eval_rows: list[dict[str, Any]] = []

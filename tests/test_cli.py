@@ -349,6 +349,10 @@ def test_bad_inputs_are_refused_before_the_env_is_built(tmp_path: Path,
         ([*env, "--set", 'planner={"horizon": -1}'], r"error: horizon must be >= 1, got -1"),
         ([*env, "--mode", "dynamics", "--set", 'planner={"temperature": 1e39}'],
          r"temperature must be at most .*float32's largest"),
+        ([*env, "--mode", "dynamics", "--set", 'planner={"preset": "turbo"}'],
+         r"planner: preset must be one of \['fast', 'paper', 'realtime'\], got 'turbo'"),
+        ([*env, "--set", 'planner={"preset": "fast", "elites": 999}'],
+         r"error: elites .*population"),
     ]:
         assert_one_error_line(capsys, argv, pattern)
     assert not (tmp_path / "run").exists()  # nothing was written

@@ -55,3 +55,15 @@ def test_dynamics_mode_exploration_differs_from_greedy_planning(tmp_path) -> Non
     greedy = [trainer._policy_action(obs, explore=False) for _ in range(2)]
     noisy = trainer._policy_action(obs, explore=True)
     assert np.all(np.abs(noisy) <= 1.0) and greedy[0].shape == noisy.shape == (1,)
+
+
+def test_dynamics_mode_plans_with_a_named_preset_and_its_overrides(tmp_path) -> None:
+    cfg = Config(env="Pendulum-v1", mode="dynamics", steps=10, seed_episodes=0, batch_size=8,
+                 hidden_dim=16, planner={"preset": "realtime", "horizon": 3}, out=str(tmp_path))
+    planner = Trainer(cfg, progress=False).planner
+    # the preset's sizes and noise, the override's horizon; no actor stored: no guidance
+    assert (planner.population, planner.elites, planner.iterations) == (64, 8, 2)
+    assert planner.noise_beta == 2.0 and planner.horizon == 3 and not planner.policy_guidance
+    paper = Trainer(Config(**{**cfg.to_dict(), "planner": {}, "out": str(tmp_path / "p")}),
+                    progress=False).planner
+    assert (paper.population, paper.iterations, paper.noise_beta) == (512, 6, 0.0)
