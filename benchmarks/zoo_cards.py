@@ -187,6 +187,11 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     if len(e.get("seeds_run", [])) > 1:
         lines += [f"Seeds run for this latent: {e['seeds_run']}; see the runs beside `{e['run']}` "
                   "for each one's curve. The better one ships.", ""]
+    elif (steps >= 100_000 and at is not None and (a := nearest(authors, at)) is not None
+          and ours[at] < min(authors[a])):  # the rule is for the zoo's 100k runs
+        lines += [f"Seed {e.get('seed')} ended at {ours[at]:.1f}, below the authors' worst seed "
+                  f"({min(authors[a]):.1f} at {a // 1000}k). The zoo's rule is then to run seed 2 "
+                  "as well and ship the better of the two; seed 2 has not run yet.", ""]
     lines += ["| env step | this run | authors' mean (min-max) at env step |",
               "| --- | --- | --- |"]
     for s in sorted(ours):
