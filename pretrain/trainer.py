@@ -139,10 +139,8 @@ class Trainer:
         if cfg.mode == "dynamics":
             from latentwrap.mppi import MPPIController
 
-            settings = dict(cfg.planner)  # {"preset": "fast", ...} starts from a named preset
-            self.planner = MPPIController.from_preset(
-                self._live_checkpoint(), settings.pop("preset", "paper"), device=self.device,
-                seed=cfg.seed, **settings)
+            self.planner = MPPIController.from_preset(self._live_checkpoint(), device=self.device,
+                                                      seed=cfg.seed, **cfg.planner)  # + "preset"
 
         self.last_eval: float | None = None
         self.eval_rows: list[dict[str, Any]] = []
