@@ -60,6 +60,15 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "p32x4x2-beta2-keep-policy": ("realtime", {"population": 32, "elites": 4}),
     "p64x8x1-beta2-policy": ("realtime", {"iterations": 1, "keep_elites": 0.0}),
     "h8-p64x8x2-beta2-keep-policy": ("realtime", {"horizon": 8}),
+    "h8-p32x4x1-beta2-policy": ("realtime", {"horizon": 8, "population": 32, "elites": 4,
+                                             "iterations": 1, "keep_elites": 0.0}),
+    "h6-p64x8x1-beta2-policy": ("realtime", {"horizon": 6, "iterations": 1, "keep_elites": 0.0}),
+    "h6-p48x6x1-beta2-policy25": ("realtime", {"horizon": 6, "population": 48, "elites": 6,
+                                               "iterations": 1, "keep_elites": 0.0,
+                                               "policy_fraction": 0.25}),
+    "h4-p64x8x1-beta2-policy": ("realtime", {"horizon": 4, "iterations": 1, "keep_elites": 0.0}),
+    "h4-p32x4x1-beta2-policy": ("realtime", {"horizon": 4, "population": 32, "elites": 4,
+                                             "iterations": 1, "keep_elites": 0.0}),
 }
 
 FIELDS = [
