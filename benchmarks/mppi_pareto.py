@@ -69,6 +69,15 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "h4-p64x8x1-beta2-policy": ("realtime", {"horizon": 4, "iterations": 1, "keep_elites": 0.0}),
     "h4-p32x4x1-beta2-policy": ("realtime", {"horizon": 4, "population": 32, "elites": 4,
                                              "iterations": 1, "keep_elites": 0.0}),
+    "h6-p32x4x1-beta2-policy50": ("realtime", {"horizon": 6, "population": 32, "elites": 4,
+                                               "iterations": 1, "keep_elites": 0.0,
+                                               "policy_fraction": 0.5}),
+    "h4-p48x6x1-beta2-policy25": ("realtime", {"horizon": 4, "population": 48, "elites": 6,
+                                               "iterations": 1, "keep_elites": 0.0,
+                                               "policy_fraction": 0.25}),
+    "h6-p24x4x1-beta2-policy100": ("realtime", {"horizon": 6, "population": 24, "elites": 4,
+                                                "iterations": 1, "keep_elites": 0.0,
+                                                "policy_fraction": 1.0}),
 }
 
 FIELDS = [
