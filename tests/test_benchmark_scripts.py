@@ -384,3 +384,30 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
                              "--configs", "fast", "--out", str(tmp_path / "a"), "--fresh"]) == 0
     with open(tmp_path / "a" / "mppi_pareto.csv", newline="") as f:
         assert [r["config"] for r in csv.DictReader(f)] == ["fast"]
+
+
+def test_mppi_pareto_table_puts_each_checkpoint_in_its_column(tmp_path: Path, capsys) -> None:
+    mppi_pareto = _load("mppi_pareto", "benchmarks")
+    table = _load("mppi_pareto_table", "benchmarks")
+
+    def row(name: str, config: str, ms: float, ret: float) -> dict[str, object]:
+        return {"checkpoint": name, "config": config, "horizon": 12, "population": 64,
+                "elites": 8, "iterations": 2, "noise_beta": 2.0, "keep_elites": 0.3,
+                "policy_samples": 3, "ms_per_action_mean": ms, "return_mean": ret}
+
+    paths = []
+    for name, rows in {"a": [row("a", "paper", 900.0, 800.0), row("a", "cheap", 15.0, 760.0)],
+                       "b": [row("b", "paper", 950.0, 500.0), row("b", "cheap", 17.0, 400.0),
+                             row("b", "mid", 40.0, 480.0)]}.items():
+        (tmp_path / name).mkdir()
+        paths.append(tmp_path / name / "mppi_pareto.csv")
+        mppi_pareto.write_rows(paths[-1], rows)
+    assert table.main([str(p) for p in paths]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith("| a | b |")
+    assert [line.split(" | ")[0] for line in lines[2:]] == ["| paper", "| mid", "| cheap"]
+    # a keeps 0.95 at 15 ms (bold); b keeps 0.80 (not); a has no "mid" row (empty cell)
+    assert lines[4].endswith("| **15.0 ms, 760.0 (0.95)** | 17.0 ms, 400.0 (0.80) |")
+    assert lines[3].endswith("|  | 40.0 ms, 480.0 (0.96) |")
+    with pytest.raises(SystemExit):
+        table.main([str(tmp_path / "none.csv")])
