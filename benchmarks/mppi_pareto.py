@@ -78,6 +78,15 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "h6-p24x4x1-beta2-policy100": ("realtime", {"horizon": 6, "population": 24, "elites": 4,
                                                 "iterations": 1, "keep_elites": 0.0,
                                                 "policy_fraction": 1.0}),
+    "h5-p24x4x1-beta2-policy100": ("realtime", {"horizon": 5, "population": 24, "elites": 4,
+                                                "iterations": 1, "keep_elites": 0.0,
+                                                "policy_fraction": 1.0}),
+    "h6-p16x4x1-beta2-policy100": ("realtime", {"horizon": 6, "population": 16, "elites": 4,
+                                                "iterations": 1, "keep_elites": 0.0,
+                                                "policy_fraction": 1.0}),
+    "h4-p24x4x1-beta2-policy100": ("realtime", {"horizon": 4, "population": 24, "elites": 4,
+                                                "iterations": 1, "keep_elites": 0.0,
+                                                "policy_fraction": 1.0}),
 }
 
 FIELDS = [
