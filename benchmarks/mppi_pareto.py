@@ -19,6 +19,7 @@ configuration measured again replaces its row, and the plots show every row of t
 Usage:
     python benchmarks/mppi_pareto.py CKPT [CKPT ...] [--episodes 10] [--max-steps N]
         [--configs paper,fast,realtime,...] [--out results/mppi_pareto] [--threads 1]
+        [--mark CONFIG] [--replot]
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
                                   "noise_beta": 2.0}),
     "p64x8x2": ("paper", {"population": 64, "elites": 8, "iterations": 2}),
     "p64x8x2-beta2-keep": ("realtime", {"policy_guidance": False}),
+    "p64x8x2-beta2-keep-policy": ("paper", {"population": 64, "elites": 8, "iterations": 2,
+                                            "noise_beta": 2.0, "keep_elites": 0.3,
+                                            "policy_guidance": "auto"}),
     "p64x8x2-beta1-keep-policy": ("realtime", {"noise_beta": 1.0}),
     "p32x4x2-beta2-keep-policy": ("realtime", {"population": 32, "elites": 4}),
     "p64x8x1-beta2-policy": ("realtime", {"iterations": 1, "keep_elites": 0.0}),
@@ -245,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="latency budget drawn in the plots")
     parser.add_argument("--fresh", action="store_true",
                         help="start the CSV anew (default: keep the rows of earlier runs)")
+    parser.add_argument("--replot", action="store_true",
+                        help="measure nothing: redraw the plots of the CSV in --out")
     args = parser.parse_args(argv)
     configs = [c for c in args.configs.split(",") if c]
     unknown = [c for c in configs if c not in CONFIGS]
@@ -267,7 +273,12 @@ def main(argv: list[str] | None = None) -> int:
     # a configuration measured again replaces its row
     all_rows = [] if args.fresh or not table.is_file() else read_rows(table)
     names = []
-    for arg in args.checkpoints:
+    if args.replot:
+        names = sorted({r["checkpoint"] for r in all_rows}
+                       & {checkpoint_name(a) for a in args.checkpoints})
+        if not names:
+            parser.error(f"--replot: {table} has no rows of {args.checkpoints}")
+    for arg in [] if args.replot else args.checkpoints:
         ckpt, name = load_checkpoint(arg), checkpoint_name(arg)
         names.append(name)
         for config in configs:
