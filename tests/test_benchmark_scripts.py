@@ -385,6 +385,16 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     with open(tmp_path / "a" / "mppi_pareto.csv", newline="") as f:
         assert [r["config"] for r in csv.DictReader(f)] == ["fast"]
 
+    # --replot measures nothing and redraws the plot of the CSV's rows
+    png_path = tmp_path / "a" / "mppi_pareto_pend.png"
+    png_path.unlink()
+    seeds.clear()
+    assert mppi_pareto.main([str(tmp_path / "pend"), "--out", str(tmp_path / "a"), "--replot",
+                             "--mark", "fast"]) == 0
+    assert seeds == [] and png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):  # no rows of that checkpoint to draw
+        mppi_pareto.main(["other", "--out", str(tmp_path / "a"), "--replot"])
+
 
 def test_mppi_pareto_table_puts_each_checkpoint_in_its_column(tmp_path: Path, capsys) -> None:
     mppi_pareto = _load("mppi_pareto", "benchmarks")
