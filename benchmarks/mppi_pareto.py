@@ -45,8 +45,20 @@ from latentwrap.mppi import MPPIController
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 
-#: Each configuration: the preset it starts from and what it changes. "auto" guidance is on
-#: where the checkpoint holds a DDPG actor and critic.
+
+def sized(**settings: Any) -> tuple[str, dict[str, Any]]:
+    """A configuration of explicit sizes, independent of what the presets are: horizon 12,
+    64 x 8 x 2, smooth noise (``noise_beta=2``), 30% of the elites kept and policy guidance
+    where the checkpoint holds an actor and critic, each replaced by ``settings``."""
+    base = {"horizon": 12, "population": 64, "elites": 8, "iterations": 2, "noise_beta": 2.0,
+            "keep_elites": 0.3, "policy_guidance": "auto"}
+    return "paper", {**base, **settings}
+
+
+#: Each configuration: the preset it starts from and what it changes. The presets' rows track
+#: what the presets are; every other configuration names its sizes (``h`` horizon, ``p``
+#: population x elites x iterations, ``beta`` noise exponent, ``keep`` elites kept, ``policy``
+#: guided, ``policyNN`` NN% as many policy samples as sampled ones).
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "paper": ("paper", {}),
     "fast": ("fast", {}),
@@ -56,42 +68,28 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "p128x16x3-beta2": ("paper", {"population": 128, "elites": 16, "iterations": 3,
                                   "noise_beta": 2.0}),
     "p64x8x2": ("paper", {"population": 64, "elites": 8, "iterations": 2}),
-    "p64x8x2-beta2-keep": ("realtime", {"policy_guidance": False}),
-    "p64x8x2-beta2-keep-policy": ("paper", {"population": 64, "elites": 8, "iterations": 2,
-                                            "noise_beta": 2.0, "keep_elites": 0.3,
-                                            "policy_guidance": "auto"}),
-    "p64x8x2-beta1-keep-policy": ("realtime", {"noise_beta": 1.0}),
-    "p32x4x2-beta2-keep-policy": ("realtime", {"population": 32, "elites": 4}),
-    "p64x8x1-beta2-policy": ("realtime", {"iterations": 1, "keep_elites": 0.0}),
-    "h8-p64x8x2-beta2-keep-policy": ("realtime", {"horizon": 8}),
-    "h8-p32x4x1-beta2-policy": ("realtime", {"horizon": 8, "population": 32, "elites": 4,
-                                             "iterations": 1, "keep_elites": 0.0}),
-    "h6-p64x8x1-beta2-policy": ("realtime", {"horizon": 6, "iterations": 1, "keep_elites": 0.0}),
-    "h6-p48x6x1-beta2-policy25": ("realtime", {"horizon": 6, "population": 48, "elites": 6,
-                                               "iterations": 1, "keep_elites": 0.0,
-                                               "policy_fraction": 0.25}),
-    "h4-p64x8x1-beta2-policy": ("realtime", {"horizon": 4, "iterations": 1, "keep_elites": 0.0}),
-    "h4-p32x4x1-beta2-policy": ("realtime", {"horizon": 4, "population": 32, "elites": 4,
-                                             "iterations": 1, "keep_elites": 0.0}),
-    "h6-p32x4x1-beta2-policy50": ("realtime", {"horizon": 6, "population": 32, "elites": 4,
-                                               "iterations": 1, "keep_elites": 0.0,
-                                               "policy_fraction": 0.5}),
-    "h4-p48x6x1-beta2-policy25": ("realtime", {"horizon": 4, "population": 48, "elites": 6,
-                                               "iterations": 1, "keep_elites": 0.0,
-                                               "policy_fraction": 0.25}),
-    "h6-p24x4x1-beta2-policy100": ("realtime", {"horizon": 6, "population": 24, "elites": 4,
-                                                "iterations": 1, "keep_elites": 0.0,
-                                                "policy_fraction": 1.0}),
-    "h5-p24x4x1-beta2-policy100": ("realtime", {"horizon": 5, "population": 24, "elites": 4,
-                                                "iterations": 1, "keep_elites": 0.0,
-                                                "policy_fraction": 1.0}),
-    "h6-p16x4x1-beta2-policy100": ("realtime", {"horizon": 6, "population": 16, "elites": 4,
-                                                "iterations": 1, "keep_elites": 0.0,
-                                                "policy_fraction": 1.0}),
-    "h4-p24x4x1-beta2-policy100": ("realtime", {"horizon": 4, "population": 24, "elites": 4,
-                                                "iterations": 1, "keep_elites": 0.0,
-                                                "policy_fraction": 1.0}),
+    "p64x8x2-beta2-keep": sized(policy_guidance=False),
+    "p64x8x2-beta2-keep-policy": sized(),
+    "p64x8x2-beta1-keep-policy": sized(noise_beta=1.0),
+    "p32x4x2-beta2-keep-policy": sized(population=32, elites=4),
+    "p64x8x1-beta2-policy": sized(iterations=1, keep_elites=0.0),
+    "h8-p64x8x2-beta2-keep-policy": sized(horizon=8),
+    "h8-p32x4x1-beta2-policy": sized(horizon=8, population=32, elites=4, iterations=1,
+                                     keep_elites=0.0),
+    "h6-p64x8x1-beta2-policy": sized(horizon=6, iterations=1, keep_elites=0.0),
+    "h6-p48x6x1-beta2-policy25": sized(horizon=6, population=48, elites=6, iterations=1,
+                                       keep_elites=0.0, policy_fraction=0.25),
+    "h4-p64x8x1-beta2-policy": sized(horizon=4, iterations=1, keep_elites=0.0),
+    "h4-p32x4x1-beta2-policy": sized(horizon=4, population=32, elites=4, iterations=1,
+                                     keep_elites=0.0),
+    "h6-p32x4x1-beta2-policy50": sized(horizon=6, population=32, elites=4, iterations=1,
+                                       keep_elites=0.0, policy_fraction=0.5),
+    "h4-p48x6x1-beta2-policy25": sized(horizon=4, population=48, elites=6, iterations=1,
+                                       keep_elites=0.0, policy_fraction=0.25),
 }
+for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
+    CONFIGS[f"h{_h}-p{_p}x4x1-beta2-policy100"] = sized(
+        horizon=_h, population=_p, elites=4, iterations=1, keep_elites=0.0, policy_fraction=1.0)
 
 FIELDS = [
     "checkpoint", "config", "preset", "horizon", "population", "elites", "iterations",
