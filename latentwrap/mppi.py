@@ -35,7 +35,7 @@ from latentwrap.actions import recorded_action_bounds
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.encoder import LatentEncoder
 from latentwrap.guidance import PolicyGuidance
-from latentwrap.planner_settings import DEFAULTS, PRESETS, check_memory, check_settings
+from latentwrap.planner_settings import check_memory, check_settings, preset_settings
 from latentwrap.rollout import BufferedRollout, discounted_returns
 from latentwrap.sampling import ActionSampler, EliteMemory
 from latentwrap.sampling import refit as _refit
@@ -227,13 +227,14 @@ class MPPIController:
     ) -> MPPIController:
         """A controller with named settings: ask for speed without setting six numbers.
 
-        ``"paper"`` is the constructor's defaults (population 512, 64 elites, 6 iterations, white
-        noise); ``"fast"`` (128 x 16 x 3) and ``"realtime"`` (64 x 8 x 2) evaluate 8x and 24x
-        fewer model steps per action, with coloured noise (``noise_beta=2``), elite memory
-        (``keep_elites=0.3``) and policy guidance when the checkpoint holds a DDPG actor and
-        critic (table: :data:`latentwrap.planner_settings.PRESETS`). Their sizes are provisional:
-        ``benchmarks/mppi_pareto.py`` measures the return each keeps against ``"paper"``,
-        ``benchmarks/mppi_latency.py`` its ms per action; no return figure is claimed here.
+        ``"paper"`` is the constructor's defaults (horizon 12, 512 x 64 x 6, white noise, no
+        guidance). ``"fast"`` (128 x 16 x 3, ``noise_beta=2``, ``keep_elites=0.3``) evaluates 8x
+        fewer model steps per action, for checkpoints with or without an actor. ``"realtime"``
+        plans 6 steps with 16 sampled and 16 actor-proposed sequences, one iteration, and the
+        critic's value at the horizon: about 16 ms per action at one thread on a 2-core EPYC, and
+        it needs a DDPG actor and critic in the checkpoint (it warns without them). What each
+        keeps of the return, per checkpoint, is in ``docs/planning.md``
+        (``benchmarks/mppi_pareto.py``); the table is :data:`latentwrap.planner_settings.PRESETS`.
 
         Args:
             ckpt: As for :class:`MPPIController`.
@@ -252,17 +253,13 @@ class MPPIController:
             >>> with tempfile.TemporaryDirectory() as d:
             ...     path = save_checkpoint(d, model, observation_space=env.observation_space,
             ...                            action_space=env.action_space)
-            ...     planner = MPPIController.from_preset(path, "realtime", seed=0)
+            ...     planner = MPPIController.from_preset(path, "fast", seed=0)
             >>> planner.population, planner.iterations, planner.noise_beta, planner.policy_guidance
-            (64, 2, 2.0, False)
+            (128, 3, 2.0, False)
         """
-        if not isinstance(preset, str) or preset not in PRESETS:
-            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
         checkpoint = _as_checkpoint(ckpt)
-        settings = {**DEFAULTS, **PRESETS[preset], **overrides}
-        if isinstance(settings["policy_guidance"], str) and settings["policy_guidance"] == "auto":
-            settings["policy_guidance"] = PolicyGuidance.stored(checkpoint) == {"actor", "critic"}
-        return cls(checkpoint, **settings)
+        stored = PolicyGuidance.stored(checkpoint) == {"actor", "critic"}
+        return cls(checkpoint, **preset_settings(preset, overrides, policy_stored=stored))
 
     # Construction helpers.
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +23,8 @@ import torch
 
 from latentwrap.validation import check_bool, check_float, check_int
 
-__all__ = ["DEFAULTS", "PRESETS", "check_memory", "check_settings", "memory_estimate",
-           "memory_limit"]
+__all__ = ["DEFAULTS", "GUIDED_PRESETS", "PRESETS", "check_memory", "check_settings",
+           "memory_estimate", "memory_limit", "preset_settings"]
 
 #: The paper's settings (TCRL-dynamics): what MPPIController uses for what it is not given.
 DEFAULTS: dict[str, Any] = {
@@ -35,25 +36,62 @@ DEFAULTS: dict[str, Any] = {
 
 #: Named settings, cheapest last, each what it changes from :data:`DEFAULTS`:
 #:
-#: ============  ==========  ======  ==========  ==========  ===========  ==========
-#: preset        population  elites  iterations  noise_beta  keep_elites  guidance
-#: ============  ==========  ======  ==========  ==========  ===========  ==========
-#: ``paper``     512         64      6           0 (white)   0            off
-#: ``fast``      128         16      3           2           0.3          if stored
-#: ``realtime``  64          8       2           2           0.3          if stored
-#: ============  ==========  ======  ==========  ==========  ===========  ==========
+#: ============  =======  ==========  ======  ==========  ==========  ===========  ============
+#: preset        horizon  population  elites  iterations  noise_beta  keep_elites  guidance
+#: ============  =======  ==========  ======  ==========  ==========  ===========  ============
+#: ``paper``     12       512         64      6           0 (white)   0            off
+#: ``fast``      12       128         16      3           2           0.3          if stored
+#: ``realtime``  6        16          4       1           2           0            needed, with
+#:                                                                                 16 policy
+#:                                                                                 samples
+#: ============  =======  ==========  ======  ==========  ==========  ===========  ============
 #:
-#: ``"policy_guidance": "auto"`` ("if stored") guides the plan when the checkpoint holds a DDPG
-#: actor and critic. The cheaper presets' sizes are provisional: the return each keeps against
-#: ``"paper"`` is measured by ``benchmarks/mppi_pareto.py`` and their latency by
-#: ``benchmarks/mppi_latency.py``; no return figure is claimed for them here.
+#: ``"policy_guidance": "auto"`` guides the plan when the checkpoint holds a DDPG actor and
+#: critic. ``realtime``'s few samples keep the return only with the actor's proposals and the
+#: critic's value at its short horizon (``policy_fraction=1``: as many policy samples as
+#: sampled ones). Latency and return of each, per checkpoint: ``docs/planning.md``, measured by
+#: ``benchmarks/mppi_pareto.py`` and ``benchmarks/mppi_latency.py``.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "fast": {"population": 128, "elites": 16, "iterations": 3, "noise_beta": 2.0,
              "keep_elites": 0.3, "policy_guidance": "auto"},
-    "realtime": {"population": 64, "elites": 8, "iterations": 2, "noise_beta": 2.0,
-                 "keep_elites": 0.3, "policy_guidance": "auto"},
+    "realtime": {"horizon": 6, "population": 16, "elites": 4, "iterations": 1,
+                 "noise_beta": 2.0, "keep_elites": 0.0, "policy_fraction": 1.0,
+                 "policy_guidance": "auto"},
 }
+
+#: The presets sized for a guided plan, and the warning each gives without an actor and critic.
+GUIDED_PRESETS: dict[str, str] = {
+    "realtime": (
+        "preset 'realtime' is sized for a plan guided by a DDPG actor and critic, which this "
+        "checkpoint does not hold (or policy_guidance=False was passed); its return was measured "
+        "only with guidance. Use a checkpoint trained with --mode ddpg, or the 'fast' preset."
+    ),
+}
+
+
+
+def preset_settings(preset: str, overrides: dict[str, Any], *, policy_stored: bool
+                    ) -> dict[str, Any]:
+    """The constructor arguments of ``preset`` with ``overrides``, for a checkpoint that holds a
+    DDPG actor and critic or not (``policy_stored``), which ``"auto"`` guidance follows.
+
+    Warns (``UserWarning``) when a preset of :data:`GUIDED_PRESETS` ends up unguided.
+
+    Example:
+        >>> s = preset_settings("realtime", {"seed": 0}, policy_stored=True)
+        >>> s["horizon"], s["population"], s["policy_guidance"], s["seed"]
+        (6, 16, True, 0)
+    """
+    if not isinstance(preset, str) or preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    settings = {**DEFAULTS, **PRESETS[preset], **overrides}
+    if isinstance(settings["policy_guidance"], str) and settings["policy_guidance"] == "auto":
+        settings["policy_guidance"] = policy_stored
+    if preset in GUIDED_PRESETS and settings["policy_guidance"] is False:
+        warnings.warn(GUIDED_PRESETS[preset], UserWarning, stacklevel=3)
+    return settings
+
 
 _FLOAT32_MAX = float(torch.finfo(torch.float32).max)
 #: The largest noise exponent: beyond it a sampled sequence is close to a constant.

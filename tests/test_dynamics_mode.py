@@ -4,6 +4,7 @@ encoder/dynamics/reward are trained, and the checkpoint drives an MPPIController
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from latentwrap import MPPIController, load_checkpoint, make_env_from_checkpoint
@@ -59,11 +60,16 @@ def test_dynamics_mode_exploration_differs_from_greedy_planning(tmp_path) -> Non
 
 def test_dynamics_mode_plans_with_a_named_preset_and_its_overrides(tmp_path) -> None:
     cfg = Config(env="Pendulum-v1", mode="dynamics", steps=10, seed_episodes=0, batch_size=8,
-                 hidden_dim=16, planner={"preset": "realtime", "horizon": 3}, out=str(tmp_path))
+                 hidden_dim=16, planner={"preset": "fast", "horizon": 3}, out=str(tmp_path))
     planner = Trainer(cfg, progress=False).planner
     # the preset's sizes and noise, the override's horizon; no actor stored: no guidance
-    assert (planner.population, planner.elites, planner.iterations) == (64, 8, 2)
+    assert (planner.population, planner.elites, planner.iterations) == (128, 16, 3)
     assert planner.noise_beta == 2.0 and planner.horizon == 3 and not planner.policy_guidance
+    # the guided preset plans unguided here (dynamics mode has no actor), with a warning
+    with pytest.warns(UserWarning, match="'realtime' is sized for a plan guided"):
+        planner = Trainer(Config(**{**cfg.to_dict(), "planner": {"preset": "realtime"},
+                                    "out": str(tmp_path / "r")}), progress=False).planner
+    assert (planner.horizon, planner.population, planner.iterations) == (6, 16, 1)
     paper = Trainer(Config(**{**cfg.to_dict(), "planner": {}, "out": str(tmp_path / "p")}),
                     progress=False).planner
     assert (paper.population, paper.iterations, paper.noise_beta) == (512, 6, 0.0)

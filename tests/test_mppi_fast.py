@@ -5,6 +5,7 @@ memory estimate."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -183,15 +184,20 @@ def test_presets_set_their_sizes_and_guide_only_where_the_checkpoint_has_a_polic
     fast = MPPIController.from_preset(pendulum_ckpt, "fast")
     assert (fast.population, fast.iterations, fast.noise_beta) == (128, 3, 2.0)
     assert not fast.policy_guidance  # no actor stored
-    realtime = MPPIController.from_preset(with_policy(pendulum_ckpt, tmp_path), "realtime",
-                                          seed=0)
-    assert (realtime.population, realtime.elites, realtime.iterations) == (64, 8, 2)
-    assert realtime.policy_guidance and realtime.num_policy_samples == 3
-    assert realtime._memory.count == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # guided as it is sized: no warning
+        realtime = MPPIController.from_preset(with_policy(pendulum_ckpt, tmp_path), "realtime",
+                                              seed=0)
+    assert (realtime.horizon, realtime.population, realtime.elites, realtime.iterations) == (
+        6, 16, 4, 1)
+    assert realtime.policy_guidance and realtime.num_policy_samples == 16
+    assert realtime._memory.count == 0
     assert realtime.act(np.zeros(3, np.float32)).shape == (1,)
-    override = MPPIController.from_preset(pendulum_ckpt, "realtime", population=32,
-                                          policy_guidance=False)
-    assert override.population == 32 and override.iterations == 2
+    # without an actor and critic the guided preset still plans, and says what it lacks
+    with pytest.warns(UserWarning, match="'realtime' is sized for a plan guided by a DDPG"):
+        override = MPPIController.from_preset(pendulum_ckpt, "realtime", population=32)
+    assert override.population == 32 and override.iterations == 1
+    assert not override.policy_guidance
     with pytest.raises(ValueError, match=r"preset must be one of \['fast', 'paper', 'realtime'\]"):
         MPPIController.from_preset(pendulum_ckpt, "turbo")
     with pytest.raises(TypeError, match="ckpt must be a checkpoint path"):
