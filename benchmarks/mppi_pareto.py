@@ -41,6 +41,7 @@ from provenance import cpu_model, git_revision, load_average
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.envs import make_env_from_checkpoint
 from latentwrap.mppi import MPPIController
+from latentwrap.planner_settings import DEFAULTS, PRESETS
 
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
@@ -198,6 +199,20 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
+def settings_of(config: str) -> dict[str, Any]:
+    """The constructor settings ``config`` resolves to ("auto" guidance left as is)."""
+    preset, overrides = CONFIGS[config]
+    return {**DEFAULTS, **PRESETS[preset], **overrides}
+
+
+def mark_label(mark: str) -> str:
+    """The legend of the starred configuration, naming the preset whose settings it has."""
+    if mark in PRESETS:
+        return f"preset {mark}"
+    same = [p for p in PRESETS if settings_of(mark) == settings_of(p)]
+    return f"{mark} (preset {same[0]})" if same else mark
+
+
 def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms: float) -> None:
     """Return against ms per action for one checkpoint's rows, the front drawn, ``mark`` starred."""
     ms = [float(r["ms_per_action_mean"]) for r in rows]
@@ -213,7 +228,7 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
         ax.annotate(r["config"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
         if r["config"] == mark:
             ax.plot(x, y, marker="*", markersize=16, color="tab:red", linestyle="none",
-                    label=f"preset {mark}")
+                    label=mark_label(mark))
     paper = [r for r in rows if r["config"] == "paper"]
     if paper:
         ax.axhline(0.9 * float(paper[0]["return_mean"]), color="grey", linestyle="--",

@@ -318,6 +318,13 @@ def test_mppi_pareto_front_keeps_only_the_configurations_nothing_beats() -> None
     assert mppi_pareto.checkpoint_name("runs/cs/latentwrap.safetensors") == "cs"
     assert mppi_pareto.checkpoint_name("zoo/cartpole-swingup.safetensors") == "cartpole-swingup"
     assert mppi_pareto.checkpoint_name("cartpole-swingup") == "cartpole-swingup"
+    # the starred configuration's legend names the preset whose settings it has, if any
+    same = [c for c in mppi_pareto.CONFIGS
+            if c != "realtime" and mppi_pareto.settings_of(c) == mppi_pareto.settings_of(
+                "realtime")]
+    assert same and [mppi_pareto.mark_label(c) for c in same] == [
+        f"{c} (preset realtime)" for c in same]
+    assert mppi_pareto.mark_label("p64x8x2") == "p64x8x2"
 
 
 def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
