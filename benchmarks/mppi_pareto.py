@@ -88,6 +88,12 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "h4-p48x6x1-beta2-policy25": sized(horizon=4, population=48, elites=6, iterations=1,
                                        keep_elites=0.0, policy_fraction=0.25),
 }
+for _name, _sizes in {"p32x4x2-beta2-keep": {"population": 32, "elites": 4},
+                      "p32x4x1-beta2": {"population": 32, "elites": 4, "iterations": 1,
+                                        "keep_elites": 0.0},
+                      "h8-p64x8x1-beta2": {"horizon": 8, "iterations": 1, "keep_elites": 0.0},
+                      }.items():  # unguided
+    CONFIGS[_name] = sized(policy_guidance=False, **_sizes)
 for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
     CONFIGS[f"h{_h}-p{_p}x4x1-beta2-policy100"] = sized(
         horizon=_h, population=_p, elites=4, iterations=1, keep_elites=0.0, policy_fraction=1.0)
