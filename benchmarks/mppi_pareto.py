@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         rows = [r for r in all_rows if r["checkpoint"] == name]
         plot(rows, name, out / f"mppi_pareto_{name}.png", args.mark, args.budget_ms)
-    print(f"wrote {table} and {len(names)} plot(s) in {out}")
+    print(f"{'read' if args.replot else 'wrote'} {table}; drew {len(names)} plot(s) in {out}")
     return 0
 
 
