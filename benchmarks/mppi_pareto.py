@@ -8,9 +8,9 @@ resets its env with seed ``i``, the same starts for every configuration), greedy
 ``--threads`` threads (1 by default) and batch 1, timing every action. Writes one CSV row per
 checkpoint and configuration (its sizes, ms per action, return mean/std and per episode, the
 fraction of the paper setting's return, machine, git revision, torch) and one PNG per
-checkpoint: return against ms per action, the non-dominated configurations joined as the front,
-``--mark`` (the preset chosen for speed) starred, 90% of the paper setting's return and the
-``--budget-ms`` line drawn.
+checkpoint: return against ms per action, guided and unguided configurations in two colours,
+the non-dominated configurations joined and named as the front, ``--mark`` (the preset chosen
+for speed) starred, 90% of the paper setting's return and the ``--budget-ms`` line drawn.
 
 Rows of earlier runs in ``--out`` stay (``--fresh`` starts anew), and the CSV is rewritten after
 each configuration, so the evidence can be gathered a few configurations at a time: a
@@ -225,13 +225,23 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
     ret = [float(r["return_mean"]) for r in rows]
     std = [float(r["return_std"]) for r in rows]
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    ax.errorbar(ms, ret, yerr=std, fmt="o", color="tab:blue", alpha=0.7, capsize=3,
-                label="configuration (mean ± std over episodes)")
+    guided = [int(r["policy_samples"]) > 0 for r in rows]
+    for kind, color, label in ((True, "tab:green", "guided by the actor and critic"),
+                               (False, "tab:blue", "unguided")):
+        idx = [i for i, g in enumerate(guided) if g == kind]
+        if idx:
+            ax.errorbar([ms[i] for i in idx], [ret[i] for i in idx],
+                        yerr=[std[i] for i in idx], fmt="o", color=color, alpha=0.7, capsize=3,
+                        label=f"{label} (mean ± std over episodes)")
     front = pareto_front(list(zip(ms, ret, strict=True)))
     ax.step([ms[i] for i in front], [ret[i] for i in front], where="post", color="tab:orange",
             label="Pareto front")
-    for r, x, y in zip(rows, ms, ret, strict=True):
-        ax.annotate(r["config"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    # Names only where they matter (the front, the star, the paper setting): the rest are
+    # in the CSV and docs/planning.md's table, and a cluster of names is unreadable.
+    for i, (r, x, y) in enumerate(zip(rows, ms, ret, strict=True)):
+        if i in front or r["config"] in (mark, "paper"):
+            ax.annotate(r["config"], (x, y), textcoords="offset points", xytext=(4, 4),
+                        fontsize=7)
         if r["config"] == mark:
             ax.plot(x, y, marker="*", markersize=16, color="tab:red", linestyle="none",
                     label=mark_label(mark))
