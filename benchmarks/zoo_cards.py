@@ -15,8 +15,9 @@ run for it).
 - pretraining: ``<run>/eval.csv`` and ``<run>/provenance.json`` (``benchmarks/learning.py``),
   beside the authors' per-seed evaluations in ``results/authors/tcrl.csv``;
 - the model: ``results/zoo/NAME/openloop.csv`` (``benchmarks/zoo_measure.py --what openloop``);
-- for agents: ``results/zoo/NAME/sac.csv`` / ``sac.json`` (``--what sac``, or the entry's ``sac``
-  path) and ``results/random/<task>-repeat<R>.json`` (``--what random``);
+- for agents: ``results/zoo/NAME/sac/<variant>-seed<S>.csv`` / ``.json`` (``--what sac``: one
+  pair per SAC run), or one ``sac.csv`` / ``sac.json`` pair (the entry's ``sac`` path), and
+  ``results/random/<task>-repeat<R>.json`` (``--what random``);
 - the cost: ``results/zoo/NAME/cost.json`` (``--what cost``).
 
 A section whose file is missing says so and names the command that makes it.
@@ -32,6 +33,8 @@ import re
 import sys
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 LATENTS = ROOT / "latentwrap" / "latents"
@@ -83,6 +86,8 @@ def add(name: str, run: Path, ckpt: Path | None, seeds_run: list[int] | None) ->
     training = checkpoint.config["training"]
     index = read_index()
     record = index["latents"].get(name, {})
+    if record.get("run") != run.resolve().relative_to(ROOT).as_posix():
+        record.pop("sac", None)  # an older checkpoint's SAC comparison is not this one's
     record.update({
         "file": file.name, "sha256": hashlib.sha256(file.read_bytes()).hexdigest(),
         "bytes": file.stat().st_size, "env_id": checkpoint.config["env"]["id"],
@@ -132,6 +137,44 @@ def sac_curves(path: Path) -> dict[str, dict[int, list[float]]]:
         curves.setdefault(r["variant"], {}).setdefault(int(r["env_step"]), []).append(
             float(r["eval_return"]))
     return curves
+
+
+def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "results" / "zoo"
+                ) -> tuple[dict[str, Any] | None, dict[str, dict[int, list[float]]]]:
+    """The SAC comparison behind a card, as ``(facts, curves)``: one file pair (the entry's
+    ``sac`` path, or ``results/zoo/NAME/sac.csv``), or one pair per variant and seed in
+    ``results/zoo/NAME/sac/`` as ``zoo_measure.py --what sac`` writes them. A run without
+    ``finished`` in its JSON (in flight, or stopped) is left out."""
+    results = zoo_results / name
+    single = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
+    if single.exists():
+        return load_json(single.with_suffix(".json")), sac_curves(single)
+    metas = [m for path in sorted((results / "sac").glob("*.json"))
+             if (m := load_json(path) or {}).get("finished")]
+    if not metas:
+        return None, {}
+    curves: dict[str, dict[int, list[float]]] = {}
+    for m in metas:
+        stem = f"{m['runs'][0]['variant']}-seed{m['runs'][0]['seed']}"
+        for variant, curve in sac_curves(results / "sac" / f"{stem}.csv").items():
+            for step, returns in curve.items():
+                curves.setdefault(variant, {}).setdefault(step, []).extend(returns)
+    runs = [r for m in metas for r in m["runs"]]
+    summary = {}
+    for variant in ("raw", "latent"):
+        final = [r["final_eval_return"] for r in runs if r["variant"] == variant]
+        auc = [r["mean_eval_return"] for r in runs if r["variant"] == variant]
+        if final:
+            summary[variant] = {"seeds": len(final), "final_mean": float(np.mean(final)),
+                                "final_std": float(np.std(final)),
+                                "curve_mean": float(np.mean(auc))}
+    facts = {k: metas[0][k] for k in ("env_steps", "eval_every", "eval_episodes")}
+    facts.update({
+        "seeds": sorted({r["seed"] for r in runs}), "runs": runs, "summary": summary,
+        "command": f"python benchmarks/zoo_measure.py {name} --what sac",
+        "git_revision": ", ".join(dict.fromkeys(m["git_revision"] for m in metas)),
+        "machine": ", ".join(dict.fromkeys(m["machine"] for m in metas))})
+    return facts, curves
 
 
 def verdict(raw: dict[str, float], latent: dict[str, float]) -> str:
@@ -233,11 +276,12 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     lines += [""]
 
     lines += ["## For agents: SB3 SAC on raw states and on this latent", ""]
-    sac_csv = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
-    sac = load_json(sac_csv.with_suffix(".json"))
+    sac, curves = sac_results(name, e)
     random = load_json(ROOT / "results" / "random" / f"{task}-repeat{e['action_repeat']}.json")
     random_text = "not measured yet" if random is None else f"{random['mean']:.1f}"
-    if sac and "summary" in sac and {"raw", "latent"} <= set(sac["summary"]):
+    complete = sac is not None and all(
+        sac["summary"].get(v, {}).get("seeds") == len(sac["seeds"]) for v in ("raw", "latent"))
+    if complete:
         raw, lat = sac["summary"]["raw"], sac["summary"]["latent"]
         figures["sac_raw"], figures["sac_latent"] = round(raw["final_mean"], 1), round(
             lat["final_mean"], 1)
@@ -261,9 +305,12 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                   f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie).", ""]
     else:
         figures["sac_raw"] = figures["sac_latent"] = None
+        done = "" if sac is None else " Runs done so far: " + ", ".join(
+            f"{r['variant']} seed {r['seed']} (final {r['final_eval_return']:.1f})"
+            for r in sac["runs"]) + "."
         lines += [f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what sac "
-                  f"random`. Random actions: {random_text}.", "", "## What it means", "",
-                  "Not known yet: the SAC comparison above has not run.", ""]
+                  f"random`.{done} Random actions: {random_text}.", "", "## What it means", "",
+                  "Not known yet: the SAC comparison above has not finished.", ""]
 
     lines += ["## The cost", ""]
     cost = load_json(results / "cost.json")
@@ -278,13 +325,13 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     lines += ["Written by `python benchmarks/zoo_cards.py cards` from the files named above."]
     cards_dir.mkdir(parents=True, exist_ok=True)
     (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
-    plot(cards_dir / f"{name}.png", ours, authors, sac_csv if sac else None, random, openloop,
-         steps)
+    plot(cards_dir / f"{name}.png", ours, authors, curves, random, openloop, steps)
     return figures
 
 
 def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
-         sac_csv: Path | None, random: dict[str, Any] | None, openloop: Path, shipped: int) -> None:
+         sac: dict[str, dict[int, list[float]]], random: dict[str, Any] | None, openloop: Path,
+         shipped: int) -> None:
     """The card's figure: pretraining beside the authors, SAC raw and latent, open-loop cosine."""
     import matplotlib
 
@@ -304,8 +351,8 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
     ax.set(title="pretraining (TCRL, DDPG)", xlabel="env steps", ylabel="eval return")
     ax.legend(fontsize=7)
     ax = axes[1]
-    if sac_csv is not None and sac_csv.exists():
-        for variant, curve in sac_curves(sac_csv).items():
+    if sac:
+        for variant, curve in sac.items():
             xs = sorted(curve)
             ax.plot(xs, [sum(curve[s]) / len(curve[s]) for s in xs], marker=".",
                     label=f"SAC on {'raw states' if variant == 'raw' else 'the latent'}")

@@ -15,8 +15,11 @@ writes, with its provenance (command, git revision, CPU model, torch version, th
   (absolute error); ``openloop.json`` holds the provenance;
 - ``cost``: ``cost.json``, the time per env step of the raw env and of the same env wrapped in
   ``LatentObservationWrapper`` (random actions, one thread, ``--cost-steps`` steps, best of 3);
-- ``sac``: ``sac.csv`` / ``sac.json`` from ``benchmarks/sac_comparison.py`` (SB3 SAC defaults on
-  raw states and on the latent, 50k env steps, seeds 1 and 2, evaluated every 5k);
+- ``sac``: ``sac/<variant>-seed<S>.csv`` / ``.json``, one ``benchmarks/sac_comparison.py`` run
+  each (SB3 SAC defaults on raw states and on the latent, 50k env steps, seeds 1 and 2, evaluated
+  every 5k); a run whose JSON records ``finished`` is kept, so the command resumes where a stopped
+  one left off, and ``--sac-runs`` splits the four runs between processes (two cores:
+  ``--sac-runs raw:1 raw:2`` in one, ``--sac-runs latent:1 latent:2`` in the other);
 - ``random``: ``results/random/<task>-repeat<R>.json`` from ``benchmarks/random_baseline.py``.
 
 ``python benchmarks/zoo_cards.py`` turns these files into the cards.
@@ -43,6 +46,7 @@ from latentwrap.policy import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("openloop", "cost", "sac", "random")
+SAC_RUNS = ("raw:1", "latent:1", "raw:2", "latent:2")
 
 
 def provenance(threads: int) -> dict[str, Any]:
@@ -176,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stride", type=int, default=10, help="open-loop: agent steps between starts")
     p.add_argument("--cost-steps", type=int, default=1000)
     p.add_argument("--sac-steps", type=int, default=50_000)
+    p.add_argument("--sac-runs", nargs="+", default=list(SAC_RUNS), choices=SAC_RUNS,
+                   metavar="VARIANT:SEED", help="sac: the runs to make (default: all four)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--results", default=str(ROOT / "results" / "zoo"))
     args = p.parse_args(argv)
@@ -189,9 +195,16 @@ def main(argv: list[str] | None = None) -> int:
         measure_cost(ckpt, out, args)
     script = [sys.executable]
     if "sac" in args.what:
-        run_script([*script, "benchmarks/sac_comparison.py", "--ckpt", args.ckpt or args.name,
-                    "--steps", str(args.sac_steps), "--seeds", "1", "2", "--eval-every", "5000",
-                    "--threads", str(args.threads), "--results", str(out), "--name", "sac"])
+        for variant, seed in (run.split(":") for run in args.sac_runs):
+            stem = out / "sac" / f"{variant}-seed{seed}"
+            if stem.with_suffix(".json").exists() and "finished" in json.loads(
+                    stem.with_suffix(".json").read_text()):
+                print(f"{stem.relative_to(ROOT)}.json: finished already, kept", flush=True)
+                continue
+            run_script([*script, "benchmarks/sac_comparison.py", "--ckpt", args.ckpt or args.name,
+                        "--steps", str(args.sac_steps), "--seeds", seed, "--variants", variant,
+                        "--eval-every", "5000", "--threads", str(args.threads), "--results",
+                        str(stem.parent), "--name", stem.name, "--overwrite"])
     if "random" in args.what:
         env, repeat = ckpt.config["env"]["id"], ckpt.action_repeat
         task = env.split("/")[-1].rsplit("-v", 1)[0]

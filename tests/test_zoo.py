@@ -196,3 +196,41 @@ def test_the_verdict_needs_both_figures_past_the_margin() -> None:
         == "ties"
     assert verdict({"final_mean": 500, "curve_mean": 400}, {"final_mean": 400, "curve_mean": 300}) \
         == "loses"
+
+
+def _sac_run(directory: Path, variant: str, seed: int, returns: list[float],
+             finished: bool = True) -> None:
+    """One ``sac_comparison.py`` run's file pair, as ``zoo_measure.py --what sac`` lays it out."""
+    directory.mkdir(parents=True, exist_ok=True)
+    stem = directory / f"{variant}-seed{seed}"
+    steps = [5000 * (i + 1) for i in range(len(returns))]
+    stem.with_suffix(".csv").write_text("variant,seed,env_step,eval_return\n" + "".join(
+        f"{variant},{seed},{s},{r}\n" for s, r in zip(steps, returns, strict=True)))
+    meta = {"env_steps": steps[-1], "eval_every": 5000, "eval_episodes": 10,
+            "git_revision": f"rev{seed}", "machine": "cpu",
+            "runs": [{"variant": variant, "seed": seed, "final_eval_return": returns[-1],
+                      "mean_eval_return": sum(returns) / len(returns)}]}
+    if finished:
+        meta["finished"] = "now"
+    stem.with_suffix(".json").write_text(json.dumps(meta))
+
+
+def test_the_sac_comparison_is_put_together_from_one_file_pair_per_run(tmp_path: Path) -> None:
+    sac_results = _cards_module().sac_results
+    runs = tmp_path / "task" / "sac"
+    assert sac_results("task", {}, tmp_path) == (None, {})
+    _sac_run(runs, "raw", 1, [100.0, 300.0])
+    _sac_run(runs, "raw", 2, [200.0, 500.0])
+    _sac_run(runs, "latent", 1, [600.0, 900.0], finished=False)  # in flight: left out
+    facts, curves = sac_results("task", {}, tmp_path)
+    assert set(facts["summary"]) == {"raw"} and facts["seeds"] == [1, 2]
+    assert facts["summary"]["raw"]["final_mean"] == 400.0
+    assert facts["summary"]["raw"]["curve_mean"] == 275.0
+    assert curves == {"raw": {5000: [100.0, 200.0], 10000: [300.0, 500.0]}}
+    _sac_run(runs, "latent", 1, [600.0, 900.0])
+    _sac_run(runs, "latent", 2, [700.0, 700.0])
+    facts, curves = sac_results("task", {}, tmp_path)
+    assert facts["summary"]["latent"]["final_mean"] == 800.0
+    assert facts["summary"]["latent"]["seeds"] == facts["summary"]["raw"]["seeds"] == 2
+    assert facts["git_revision"] == "rev1, rev2"
+    assert curves["latent"][10000] == [900.0, 700.0]
