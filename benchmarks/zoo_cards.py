@@ -352,7 +352,7 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
     ax.legend(fontsize=7)
     ax = axes[1]
     if sac:
-        for variant, curve in sac.items():
+        for variant, curve in sorted(sac.items(), reverse=True):  # raw first, in every card
             xs = sorted(curve)
             ax.plot(xs, [sum(curve[s]) / len(curve[s]) for s in xs], marker=".",
                     label=f"SAC on {'raw states' if variant == 'raw' else 'the latent'}")
