@@ -144,13 +144,21 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
     """The SAC comparison behind a card, as ``(facts, curves)``: one file pair (the entry's
     ``sac`` path, or ``results/zoo/NAME/sac.csv``), or one pair per variant and seed in
     ``results/zoo/NAME/sac/`` as ``zoo_measure.py --what sac`` writes them. A run without
-    ``finished`` in its JSON (in flight, or stopped) is left out."""
+    ``finished`` in its JSON (in flight, or stopped) is left out, and so is a latent run whose
+    checkpoint (env steps, eval return) is not the entry's: rerun it after replacing a latent."""
     results = zoo_results / name
     single = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
     if single.exists():
         return load_json(single.with_suffix(".json")), sac_curves(single)
+
+    def current(m: dict[str, Any]) -> bool:  # a latent run on an earlier checkpoint is stale
+        c = m.get("checkpoint") or {}
+        return m["runs"][0]["variant"] != "latent" or "eval_return" not in e or (
+            c.get("env_steps") == e["env_steps"]
+            and round(c.get("eval_return") or 0.0, 1) == round(e["eval_return"], 1))
+
     metas = [m for path in sorted((results / "sac").glob("*.json"))
-             if (m := load_json(path) or {}).get("finished")]
+             if (m := load_json(path) or {}).get("finished") and current(m)]
     if not metas:
         return None, {}
     curves: dict[str, dict[int, list[float]]] = {}

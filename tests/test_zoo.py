@@ -208,6 +208,7 @@ def _sac_run(directory: Path, variant: str, seed: int, returns: list[float],
         f"{variant},{seed},{s},{r}\n" for s, r in zip(steps, returns, strict=True)))
     meta = {"env_steps": steps[-1], "eval_every": 5000, "eval_episodes": 10,
             "git_revision": f"rev{seed}", "machine": "cpu",
+            "checkpoint": {"env_steps": 100_000, "eval_return": 500.04},
             "runs": [{"variant": variant, "seed": seed, "final_eval_return": returns[-1],
                       "mean_eval_return": sum(returns) / len(returns)}]}
     if finished:
@@ -234,3 +235,9 @@ def test_the_sac_comparison_is_put_together_from_one_file_pair_per_run(tmp_path:
     assert facts["summary"]["latent"]["seeds"] == facts["summary"]["raw"]["seeds"] == 2
     assert facts["git_revision"] == "rev1, rev2"
     assert curves["latent"][10000] == [900.0, 700.0]
+    # the same runs beside an entry whose checkpoint is another one: its latent runs are stale
+    replaced = {"env_steps": 100_000, "eval_return": 612.3}
+    facts, curves = sac_results("task", replaced, tmp_path)
+    assert set(facts["summary"]) == set(curves) == {"raw"}
+    facts, _ = sac_results("task", {"env_steps": 100_000, "eval_return": 500.0}, tmp_path)
+    assert set(facts["summary"]) == {"raw", "latent"}
