@@ -51,7 +51,7 @@ file instead of 8 MB; `load_checkpoint` gives them back as float32 with exactly 
 `CheckpointError` naming the file and how to reinstall. The actors act the same from either
 storage: on the same 5 seeded starts, `python experiments/checkpoint_precision.py FP32_DIR
 BF16_DIR --episodes 5 --threads 1` gave mean returns 767.1 (float32) and 767.0 (bf16) on
-cartpole-swingup's 65k checkpoint, and 800.2 and 798.0 on reacher-easy's 38k checkpoint
+a cartpole-swingup checkpoint at 65k env steps, and 800.2 and 798.0 on a reacher-easy one at 38k
 (`results/precision/checkpoint-bf16-*.txt`, with machine and revision).
 
 A run becomes a zoo latent with
@@ -145,7 +145,8 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
     ``sac`` path, or ``results/zoo/NAME/sac.csv``), or one pair per variant and seed in
     ``results/zoo/NAME/sac/`` as ``zoo_measure.py --what sac`` writes them. A run without
     ``finished`` in its JSON (in flight, or stopped) is left out, and so is a latent run whose
-    checkpoint (env steps, eval return) is not the entry's: rerun it after replacing a latent."""
+    checkpoint (env steps, eval return) is not the entry's: rerun it after replacing a latent.
+    ``facts["copied"]`` names the earlier results that raw-state runs were copied from."""
     results = zoo_results / name
     single = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
     if single.exists():
@@ -181,7 +182,12 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
         "seeds": sorted({r["seed"] for r in runs}), "runs": runs, "summary": summary,
         "command": f"python benchmarks/zoo_measure.py {name} --what sac",
         "git_revision": ", ".join(dict.fromkeys(m["git_revision"] for m in metas)),
-        "machine": ", ".join(dict.fromkeys(m["machine"] for m in metas))})
+        "machine": ", ".join(dict.fromkeys(m["machine"] for m in metas)), "copied": {}})
+    for m in metas:  # runs copied from an earlier result (zoo_measure.py --sac-from)
+        if m.get("copied_from"):
+            source = facts["copied"].setdefault(m["copied_from"], {
+                "seeds": [], **{k: m[k] for k in ("command", "git_revision", "machine")}})
+            source["seeds"] += [r["seed"] for r in m["runs"]]
     return facts, curves
 
 
@@ -296,7 +302,12 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
         lines += [f"SB3 `SAC(\"MlpPolicy\", env)` with its defaults, {sac['env_steps']:,} env "
                   f"steps, seeds {sac['seeds']}, evaluated every {sac['eval_every']:,} on the same "
                   f"{sac['eval_episodes']} seeded starts: `{sac['command']}` at "
-                  f"{sac['git_revision']} on {sac['machine']}.", "",
+                  f"{sac['git_revision']} on {sac['machine']}." + "".join(
+                      f" The raw-state runs of seeds {c['seeds']} are copied from `{source}` "
+                      f"(`{c['command']}` at {c['git_revision']} on {c['machine']}): runs on raw "
+                      "states do not depend on the latent."
+                      for source, c in sac.get("copied", {}).items()),
+                  "",
                   "| observations | final return (mean +/- std over seeds) | mean over "
                   "evaluations |", "| --- | --- | --- |",
                   f"| raw states | {raw['final_mean']:.1f} +/- {raw['final_std']:.1f} | "

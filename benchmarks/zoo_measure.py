@@ -20,6 +20,9 @@ writes, with its provenance (command, git revision, CPU model, torch version, th
   every 5k); a run whose JSON records ``finished`` is kept, so the command resumes where a stopped
   one left off, and ``--sac-runs`` splits the four runs between processes (two cores:
   ``--sac-runs raw:1 raw:2`` in one, ``--sac-runs latent:1 latent:2`` in the other);
+  ``--sac-from FILE`` copies the raw-state runs from an earlier ``sac_comparison.py`` result
+  (its JSON, the CSV beside it) instead of training them again, since they do not depend on the
+  latent: the copy keeps the result's own command, revision and machine, and names its source;
 - ``random``: ``results/random/<task>-repeat<R>.json`` from ``benchmarks/random_baseline.py``.
 
 ``python benchmarks/zoo_cards.py`` turns these files into the cards.
@@ -164,6 +167,42 @@ def measure_cost(ckpt: Any, out: Path, args: argparse.Namespace) -> None:
           f"(+{(wrapped - raw) * 1e3:.3f} ms)")
 
 
+def copy_sac_run(source: Path, variant: str, seed: int, stem: Path) -> bool:
+    """Copies the finished ``variant`` run of ``seed`` out of an earlier ``sac_comparison.py``
+    result (``source``, its JSON) into ``stem.csv`` / ``stem.json``; returns ``False`` where
+    ``source`` holds no such run. Only raw-state runs: a latent run belongs to its checkpoint.
+
+    Example:
+        >>> copy_sac_run(Path("earlier.json"), "latent", 1, Path("sac/latent-seed1"))
+        Traceback (most recent call last):
+        ...
+        ValueError: only raw-state SAC runs can be copied: a latent run belongs to its checkpoint
+    """
+    if variant != "raw":
+        raise ValueError("only raw-state SAC runs can be copied: a latent run belongs to its "
+                         "checkpoint")
+    meta = json.loads(source.read_text())
+    runs = [r for r in meta["runs"] if (r["variant"], r["seed"]) == (variant, seed)]
+    if not runs or not meta.get("finished"):
+        return False
+    with source.with_suffix(".csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if (r["variant"], int(r["seed"])) == (variant, seed)]
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    with stem.with_suffix(".csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    run = runs[0]
+    meta.update(seeds=[seed], variants=[variant], runs=runs, wall_time_s=run["wall_time_s"],
+                summary={variant: {"seeds": 1, "final_mean": run["final_eval_return"],
+                                   "final_std": 0.0, "curve_mean": run["mean_eval_return"],
+                                   "curve_std": 0.0}},
+                copied_from=str(source.resolve().relative_to(ROOT)) if source.resolve()
+                .is_relative_to(ROOT) else str(source), copied_by=provenance(1)["command"])
+    stem.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    return True
+
+
 def run_script(cmd: list[str]) -> None:
     print("$", " ".join(["python", *cmd[1:]]), flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT)
@@ -182,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sac-steps", type=int, default=50_000)
     p.add_argument("--sac-runs", nargs="+", default=list(SAC_RUNS), choices=SAC_RUNS,
                    metavar="VARIANT:SEED", help="sac: the runs to make (default: all four)")
+    p.add_argument("--sac-from", type=Path, metavar="FILE",
+                   help="sac: copy the raw-state runs from this sac_comparison.py JSON")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--results", default=str(ROOT / "results" / "zoo"))
     args = p.parse_args(argv)
@@ -200,6 +241,10 @@ def main(argv: list[str] | None = None) -> int:
             if stem.with_suffix(".json").exists() and "finished" in json.loads(
                     stem.with_suffix(".json").read_text()):
                 print(f"{stem.relative_to(ROOT)}.json: finished already, kept", flush=True)
+                continue
+            if args.sac_from and variant == "raw" and copy_sac_run(args.sac_from, variant,
+                                                                   int(seed), stem):
+                print(f"{stem.relative_to(ROOT)}.json: copied from {args.sac_from}", flush=True)
                 continue
             run_script([*script, "benchmarks/sac_comparison.py", "--ckpt", args.ckpt or args.name,
                         "--steps", str(args.sac_steps), "--seeds", seed, "--variants", variant,

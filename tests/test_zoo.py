@@ -241,3 +241,40 @@ def test_the_sac_comparison_is_put_together_from_one_file_pair_per_run(tmp_path:
     assert set(facts["summary"]) == set(curves) == {"raw"}
     facts, _ = sac_results("task", {"env_steps": 100_000, "eval_return": 500.0}, tmp_path)
     assert set(facts["summary"]) == {"raw", "latent"}
+
+
+def test_raw_runs_are_copied_from_an_earlier_result_with_its_provenance(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("zoo_measure",
+                                                  ROOT / "benchmarks" / "zoo_measure.py")
+    measure = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(measure)
+    earlier = tmp_path / "earlier.json"  # one sac_comparison.py result holding four runs
+    runs = [{"variant": v, "seed": s, "wall_time_s": 1.0, "final_eval_return": 100.0 * s + f,
+             "mean_eval_return": 50.0 * s + f}
+            for s in (1, 2) for v, f in (("raw", 0), ("latent", 7))]
+    earlier.write_text(json.dumps({
+        "command": "python benchmarks/sac_comparison.py --seeds 1 2", "git_revision": "old",
+        "machine": "other cpu", "env_steps": 10000, "eval_every": 5000, "eval_episodes": 10,
+        "checkpoint": {"env_steps": 38472, "eval_return": 203.1}, "runs": runs,
+        "finished": "then"}))
+    earlier.with_suffix(".csv").write_text("variant,seed,env_step,eval_return\n" + "".join(
+        f"{r['variant']},{r['seed']},{step},{r['final_eval_return'] - 10_000 // step}\n"
+        for r in runs for step in (5000, 10000)))
+    out = tmp_path / "task" / "sac"
+    for seed in (1, 2):
+        assert measure.copy_sac_run(earlier, "raw", seed, out / f"raw-seed{seed}")
+    assert not measure.copy_sac_run(earlier, "raw", 3, out / "raw-seed3")  # not in the result
+    assert not (out / "raw-seed3.json").exists()
+    with pytest.raises(ValueError, match="a latent run belongs to its checkpoint"):
+        measure.copy_sac_run(earlier, "latent", 1, out / "latent-seed1")
+    assert (out / "raw-seed2.csv").read_text().splitlines()[1:] == ["raw,2,5000,198.0",
+                                                                    "raw,2,10000,199.0"]
+    facts, curves = _cards_module().sac_results(
+        "task", {"env_steps": 100_000, "eval_return": 500.0}, tmp_path)
+    assert facts["summary"]["raw"]["final_mean"] == 150.0 and set(curves) == {"raw"}
+    assert facts["machine"] == "other cpu"
+    [(source, copied)] = facts["copied"].items()
+    assert source.endswith("earlier.json") and copied["seeds"] == [1, 2]
+    assert copied["git_revision"] == "old" and "--seeds 1 2" in copied["command"]
