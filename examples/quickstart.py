@@ -107,6 +107,7 @@ def pretrain_small(out: Path, steps: int, threads: int, quick: bool) -> None:
     # Use the new checkpoint: the env it was trained on, observed through its latent.
     ckpt = load_checkpoint(out)
     env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
+    env.action_space.seed(0)
     z, _ = env.reset(seed=0)
     for t in range(3):
         z, reward, *_ = env.step(env.action_space.sample())
