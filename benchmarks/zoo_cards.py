@@ -228,6 +228,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
              "make_env_from_checkpoint", "",
              f'env = LatentObservationWrapper(make_env_from_checkpoint("{name}"), "{name}")',
              "```", "", f"![{name}]({name}.png)", "", "## Pretraining", ""]
+    others: dict[int, dict[int, float]] = {}
     prov = (load_json(run / "provenance.json") or {}).get("segments", [])
     wall = sum(s.get("wall_time_s", 0.0) for s in prov)
     machines = sorted({s["machine"] for s in prov})
@@ -242,8 +243,17 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
         lines += [f"The shipped checkpoint was taken at {steps:,} env steps; its last evaluation "
                   f"before that was {e.get('eval_return'):.1f}.", ""]
     if len(e.get("seeds_run", [])) > 1:
-        lines += [f"Seeds run for this latent: {e['seeds_run']}; see the runs beside `{e['run']}` "
-                  "for each one's curve. The better one ships.", ""]
+        scored = []
+        for seed in e["seeds_run"]:
+            other = run.parent / f"{run.name.rsplit('-seed', 1)[0]}-seed{seed}"
+            curve = eval_curve(other) if (other / "eval.csv").exists() else {}
+            if curve and seed != e.get("seed"):
+                others[seed] = curve
+            scored.append(f"seed {seed} ended at {curve[max(curve)]:.1f} "
+                          f"(`{other.relative_to(ROOT).as_posix()}`)" if curve else
+                          f"seed {seed} (no results found)")
+        lines += [f"Seed 1 ended below the authors' worst seed, so {len(scored)} seeds were run: "
+                  f"{'; '.join(scored)}. The better one, seed {e.get('seed')}, ships.", ""]
     elif (steps >= 100_000 and at is not None and (a := nearest(authors, at)) is not None
           and ours[at] < min(authors[a])):  # the rule is for the zoo's 100k runs
         lines += [f"Seed {e.get('seed')} ended at {ours[at]:.1f}, below the authors' worst seed "
@@ -344,13 +354,13 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     lines += ["Written by `python benchmarks/zoo_cards.py cards` from the files named above."]
     cards_dir.mkdir(parents=True, exist_ok=True)
     (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
-    plot(cards_dir / f"{name}.png", ours, authors, curves, random, openloop, steps)
+    plot(cards_dir / f"{name}.png", ours, authors, curves, random, openloop, steps, others)
     return figures
 
 
 def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
          sac: dict[str, dict[int, list[float]]], random: dict[str, Any] | None, openloop: Path,
-         shipped: int) -> None:
+         shipped: int, others: dict[int, dict[int, float]] | None = None) -> None:
     """The card's figure: pretraining beside the authors, SAC raw and latent, open-loop cosine."""
     import matplotlib
 
@@ -366,6 +376,9 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
         ax.plot(xs, [sum(authors[s]) / len(authors[s]) for s in xs], color="gray",
                 label="authors' mean")
     ax.plot(sorted(ours), [ours[s] for s in sorted(ours)], marker="o", label="this latent's run")
+    for seed, curve in sorted((others or {}).items()):  # seeds run but not shipped
+        ax.plot(sorted(curve), [curve[s] for s in sorted(curve)], marker=".", alpha=0.6,
+                label=f"seed {seed} (not shipped)")
     ax.axvline(shipped, color="k", ls=":", lw=1, label="shipped checkpoint")
     ax.set(title="pretraining (TCRL, DDPG)", xlabel="env steps", ylabel="eval return")
     ax.legend(fontsize=7)

@@ -43,7 +43,12 @@ import numpy as np
 import torch
 from provenance import cpu_model, git_revision, load_average
 
-from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
+from latentwrap import (
+    Checkpoint,
+    LatentObservationWrapper,
+    load_checkpoint,
+    make_env_from_checkpoint,
+)
 from latentwrap.encoder import LatentEncoder
 from latentwrap.policy import load_policy
 
@@ -167,6 +172,20 @@ def measure_cost(ckpt: Any, out: Path, args: argparse.Namespace) -> None:
           f"(+{(wrapped - raw) * 1e3:.3f} ms)")
 
 
+def finished_for(path: Path, variant: str, ckpt: Checkpoint) -> bool:
+    """Whether ``path`` holds a finished SAC run that still stands for ``ckpt``: a run on raw
+    states always does, a latent run only if it was made on this checkpoint (same env steps and
+    eval return); a latent run on a replaced checkpoint is made again."""
+    meta = json.loads(path.read_text()) if path.exists() else {}
+    if "finished" not in meta:
+        return False
+    if variant != "latent":
+        return True
+    made_on, training = meta.get("checkpoint") or {}, ckpt.config["training"]
+    return made_on.get("env_steps") == training.get("env_steps") and round(
+        made_on.get("eval_return") or 0.0, 1) == round(training.get("eval_return") or 0.0, 1)
+
+
 def copy_sac_run(source: Path, variant: str, seed: int, stem: Path) -> bool:
     """Copies the finished ``variant`` run of ``seed`` out of an earlier ``sac_comparison.py``
     result (``source``, its JSON) into ``stem.csv`` / ``stem.json``; returns ``False`` where
@@ -238,8 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     if "sac" in args.what:
         for variant, seed in (run.split(":") for run in args.sac_runs):
             stem = out / "sac" / f"{variant}-seed{seed}"
-            if stem.with_suffix(".json").exists() and "finished" in json.loads(
-                    stem.with_suffix(".json").read_text()):
+            if finished_for(stem.with_suffix(".json"), variant, ckpt):
                 print(f"{stem.relative_to(ROOT)}.json: finished already, kept", flush=True)
                 continue
             if args.sac_from and variant == "raw" and copy_sac_run(args.sac_from, variant,

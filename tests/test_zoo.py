@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -243,13 +244,33 @@ def test_the_sac_comparison_is_put_together_from_one_file_pair_per_run(tmp_path:
     assert set(facts["summary"]) == {"raw", "latent"}
 
 
-def test_raw_runs_are_copied_from_an_earlier_result_with_its_provenance(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def _measure_module(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location("zoo_measure",
                                                   ROOT / "benchmarks" / "zoo_measure.py")
-    measure = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(measure)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_latent_run_on_a_replaced_checkpoint_is_made_again(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    finished_for = _measure_module(monkeypatch).finished_for
+    _sac_run(tmp_path, "raw", 1, [100.0, 300.0])
+    _sac_run(tmp_path, "latent", 1, [600.0, 900.0])  # made on eval return 500.04
+    _sac_run(tmp_path, "latent", 2, [600.0, 900.0], finished=False)
+    made_on = SimpleNamespace(config={"training": {"env_steps": 100_000, "eval_return": 500.0}})
+    replaced = SimpleNamespace(config={"training": {"env_steps": 100_000, "eval_return": 612.3}})
+    assert finished_for(tmp_path / "latent-seed1.json", "latent", made_on)
+    assert not finished_for(tmp_path / "latent-seed1.json", "latent", replaced)
+    assert finished_for(tmp_path / "raw-seed1.json", "raw", replaced)  # raw runs stand
+    assert not finished_for(tmp_path / "latent-seed2.json", "latent", made_on)  # unfinished
+    assert not finished_for(tmp_path / "raw-seed2.json", "raw", made_on)  # never made
+
+
+def test_raw_runs_are_copied_from_an_earlier_result_with_its_provenance(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    measure = _measure_module(monkeypatch)
     earlier = tmp_path / "earlier.json"  # one sac_comparison.py result holding four runs
     runs = [{"variant": v, "seed": s, "wall_time_s": 1.0, "final_eval_return": 100.0 * s + f,
              "mean_eval_return": 50.0 * s + f}
