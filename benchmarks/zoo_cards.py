@@ -331,7 +331,12 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                   f"At {sac['env_steps'] // 1000}k env steps, SAC on this latent {sentence} SAC "
                   f"on raw states (final {lat['final_mean']:.0f} against {raw['final_mean']:.0f}, "
                   f"{lat['curve_mean']:.0f} against {raw['curve_mean']:.0f} over the "
-                  f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie).", ""]
+                  f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie)."
+                  + ("" if random is None or max(raw["final_mean"], lat["final_mean"])
+                     > random["mean"] + MARGIN else
+                     f" Neither ends more than {MARGIN:.0f} above random actions "
+                     f"({random['mean']:.1f}): at this budget SAC has not learned the task on "
+                     "either input, so the comparison says little."), ""]
     else:
         figures["sac_raw"] = figures["sac_latent"] = None
         done = "" if sac is None else " Runs done so far: " + ", ".join(
