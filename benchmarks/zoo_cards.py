@@ -326,19 +326,21 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                   f"{lat['curve_mean']:.1f} |",
                   f"| random actions | {random_text} | |", ""]
         word = verdict(raw, lat)
+        learned = random is None or max(raw["final_mean"], lat["final_mean"]) > (
+            random["mean"] + MARGIN)
+        figures["sac_verdict"] = word + ("" if learned else "; neither beats random actions")
         sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
         lines += ["## What it means", "",
                   f"At {sac['env_steps'] // 1000}k env steps, SAC on this latent {sentence} SAC "
                   f"on raw states (final {lat['final_mean']:.0f} against {raw['final_mean']:.0f}, "
                   f"{lat['curve_mean']:.0f} against {raw['curve_mean']:.0f} over the "
                   f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie)."
-                  + ("" if random is None or max(raw["final_mean"], lat["final_mean"])
-                     > random["mean"] + MARGIN else
+                  + ("" if learned else
                      f" Neither ends more than {MARGIN:.0f} above random actions "
                      f"({random['mean']:.1f}): at this budget SAC has not learned the task on "
                      "either input, so the comparison says little."), ""]
     else:
-        figures["sac_raw"] = figures["sac_latent"] = None
+        figures["sac_raw"] = figures["sac_latent"] = figures["sac_verdict"] = None
         done = "" if sac is None else " Runs done so far: " + ", ".join(
             f"{r['variant']} seed {r['seed']} (final {r['final_eval_return']:.1f})"
             for r in sac["runs"]) + "."
@@ -435,7 +437,9 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") 
         "\"cheetah-run\")`. `python -m latentwrap zoo` prints this table. TCRL return: the "
         "pretraining run's evaluation at the shipped checkpoint; the authors' mean: their 5 seeds "
         "at the nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, final return, "
-        "mean of 2 seeds, on raw states / on the latent. Each name links its card.\n\n"
+        "mean of 2 seeds, on raw states / on the latent; the latent wins, ties or loses when both "
+        f"the final return and the mean over evaluations differ by more than {MARGIN:.0f} in the "
+        "same direction. Each name links its card.\n\n"
         + table + "\n\nWritten by `python benchmarks/zoo_cards.py cards`.\n\n" + STORAGE)
     text = readme.read_text()
     block = f"<!-- zoo-table -->\n{table}\n<!-- /zoo-table -->"

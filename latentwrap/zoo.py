@@ -145,9 +145,10 @@ def _fmt(value: Any, spec: str = ".1f") -> str:
 
 def table() -> str:
     """The zoo as a Markdown table: name, env id, env steps, TCRL return beside the authors'
-    mean at the same budget, SAC on raw states / on the latent at 50k env steps."""
+    mean at the same budget, SAC on raw states / on the latent at 50k env steps, and whether the
+    latent wins, ties or loses against raw states there (its card says why)."""
     head = ["name", "env id", "env steps", "TCRL return", "authors' mean (at)",
-            "SAC raw / latent (50k)"]
+            "SAC raw / latent (50k)", "latent vs raw"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for name in names():
         e = entry(name)
@@ -156,7 +157,8 @@ def table() -> str:
         if e.get("authors_step"):
             authors += f" ({e['authors_step'] // 1000}k)"
         lines.append(f"| {name} | `{e['env_id']}` | {e['env_steps']:,} | "
-                     f"{_fmt(e.get('eval_return'))} | {authors} | {sac} |")
+                     f"{_fmt(e.get('eval_return'))} | {authors} | {sac} | "
+                     f"{e.get('sac_verdict') or '-'} |")
     return "\n".join(lines)
 
 

@@ -137,6 +137,11 @@ def test_the_command_prints_one_row_per_name() -> None:
     assert [r.split(" | ")[0][2:] for r in rows] == NAMES
     for row, name in zip(rows, NAMES, strict=True):
         assert f"{zoo.entry(name)['env_steps']:,}" in row
+        # the verdict column says what the card's own sentence says
+        word = row.rstrip(" |").split(" | ")[-1].split(";")[0]
+        sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
+        card = (ROOT / "docs" / "zoo" / f"{name}.md").read_text()
+        assert f"SAC on this latent {sentence} SAC on raw states" in card
 
 
 def test_the_wheel_ships_the_zoo_and_every_name_loads_outside_the_checkout(
