@@ -219,6 +219,23 @@ def mark_label(mark: str) -> str:
     return f"{mark} (preset {same[0]})" if same else mark
 
 
+def starred_config(configs: list[str], mark: str) -> str | None:
+    """The configuration of ``configs`` to star: ``mark`` itself, else the first one with its
+    settings (a preset's sizes measured under their own name).
+
+    Example:
+        >>> starred_config(["paper", "h6-p16x4x1-beta2-policy100"], "realtime")
+        'h6-p16x4x1-beta2-policy100'
+        >>> starred_config(["paper"], "realtime") is None
+        True
+    """
+    if mark in configs:
+        return mark
+    if mark not in CONFIGS:
+        return None
+    return next((c for c in configs if c in CONFIGS and settings_of(c) == settings_of(mark)), None)
+
+
 def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms: float) -> None:
     """Return against ms per action for one checkpoint's rows, the front drawn, ``mark`` starred."""
     ms = [float(r["ms_per_action_mean"]) for r in rows]
@@ -238,13 +255,14 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
             label="Pareto front")
     # Names only where they matter (the front, the star, the paper setting): the rest are
     # in the CSV and docs/planning.md's table, and a cluster of names is unreadable.
+    star = starred_config([r["config"] for r in rows], mark)
     for i, (r, x, y) in enumerate(zip(rows, ms, ret, strict=True)):
-        if i in front or r["config"] in (mark, "paper"):
+        if i in front or r["config"] in (star, "paper"):
             ax.annotate(r["config"], (x, y), textcoords="offset points", xytext=(4, 4),
                         fontsize=7)
-        if r["config"] == mark:
+        if r["config"] == star:
             ax.plot(x, y, marker="*", markersize=16, color="tab:red", linestyle="none",
-                    label=mark_label(mark))
+                    label=mark_label(star))
     paper = [r for r in rows if r["config"] == "paper"]
     if paper:
         ax.axhline(0.9 * float(paper[0]["return_mean"]), color="grey", linestyle="--",
@@ -257,7 +275,7 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
     episodes = rows[0]["episodes"]
     ax.set_title(f"{name}: MPPI return against latency ({episodes} seeded "
                  f"episode{'s' if int(episodes) != 1 else ''} each)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

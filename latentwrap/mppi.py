@@ -231,11 +231,11 @@ class MPPIController:
         guidance). ``"fast"`` (128 x 16 x 3, ``noise_beta=2``, ``keep_elites=0.3``) evaluates 8x
         fewer model steps per action, for checkpoints with or without an actor. ``"realtime"``
         plans 6 steps with 16 sampled and 16 actor-proposed sequences, one iteration, and the
-        critic's value at the horizon: 12.5-16.4 ms per action at one thread on a 2-core EPYC
-        (paper: 0.62-0.69 s) for 1.18-2.68x the paper setting's return on walker-walk, cheetah-run
-        and a 65k-step cartpole-swingup latent, but 0.50x on a 38k-step reacher-easy one, whose
-        actor is weak (there, unguided 32 x 4 x 1 keeps 1.09x). It needs a DDPG actor and critic
-        in the checkpoint (it warns without them). Per checkpoint: ``docs/planning.md``
+        critic's value at the horizon: 12.5-17.5 ms per action at one thread on a 2-core EPYC
+        (paper: 0.62-0.74 s) for 1.16-4.59x the paper setting's return on the walker-walk,
+        cheetah-run, cartpole-swingup and reacher-easy latents; with a weak actor (a 38k-step
+        reacher-easy latent) it kept 0.50x. It needs a DDPG actor and critic in the checkpoint
+        (it warns without them). Per checkpoint: ``docs/planning.md``
         (``benchmarks/mppi_pareto.py``); the table is :data:`latentwrap.planner_settings.PRESETS`.
 
         Args:

@@ -49,8 +49,8 @@ DEFAULTS: dict[str, Any] = {
 #: ``"policy_guidance": "auto"`` guides the plan when the checkpoint holds a DDPG actor and
 #: critic. ``realtime``'s few samples keep the return only with the actor's proposals and the
 #: critic's value at its short horizon (``policy_fraction=1``: as many policy samples as
-#: sampled ones): at one thread it kept 1.18-2.68x the paper setting's return at a fortieth of
-#: its latency on three latents, but 0.50x on one whose actor is weak. Latency and return of
+#: sampled ones): at one thread it kept 1.16-4.59x the paper setting's return at a fortieth of
+#: its latency on four zoo latents, but 0.50x on one whose actor is weak. Latency and return of
 #: each, per checkpoint: ``docs/planning.md``, measured by ``benchmarks/mppi_pareto.py`` and
 #: ``benchmarks/mppi_latency.py``.
 PRESETS: dict[str, dict[str, Any]] = {

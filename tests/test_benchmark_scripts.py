@@ -325,6 +325,10 @@ def test_mppi_pareto_front_keeps_only_the_configurations_nothing_beats() -> None
     assert same and [mppi_pareto.mark_label(c) for c in same] == [
         f"{c} (preset realtime)" for c in same]
     assert mppi_pareto.mark_label("p64x8x2") == "p64x8x2"
+    # the default mark, a preset, stars the row measured under its sizes' name
+    assert mppi_pareto.starred_config(["paper", *same], "realtime") == same[0]
+    assert mppi_pareto.starred_config(["paper", "realtime", *same], "realtime") == "realtime"
+    assert mppi_pareto.starred_config(["paper", "p64x8x2"], "realtime") is None
 
 
 def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
