@@ -38,10 +38,14 @@ import numpy as np
 import torch
 from provenance import cpu_model, git_revision, load_average
 
+from latentwrap.actions import recorded_action_bounds
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.encoder import LatentEncoder
 from latentwrap.envs import make_env_from_checkpoint
+from latentwrap.guidance import PolicyGuidance
 from latentwrap.mppi import MPPIController
 from latentwrap.planner_settings import DEFAULTS, PRESETS
+from latentwrap.policy import load_policy
 
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
@@ -92,11 +96,21 @@ for _name, _sizes in {"p32x4x2-beta2-keep": {"population": 32, "elites": 4},
                       "p32x4x1-beta2": {"population": 32, "elites": 4, "iterations": 1,
                                         "keep_elites": 0.0},
                       "h8-p64x8x1-beta2": {"horizon": 8, "iterations": 1, "keep_elites": 0.0},
+                      "p64x8x1-beta2": {"iterations": 1, "keep_elites": 0.0},
+                      "h8-p32x4x2-beta2-keep": {"horizon": 8, "population": 32, "elites": 4},
+                      "p48x6x1-beta2": {"population": 48, "elites": 6, "iterations": 1,
+                                        "keep_elites": 0.0},
+                      "h8-p48x6x2-beta2-keep": {"horizon": 8, "population": 48, "elites": 6},
                       }.items():  # unguided
     CONFIGS[_name] = sized(policy_guidance=False, **_sizes)
 for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
     CONFIGS[f"h{_h}-p{_p}x4x1-beta2-policy100"] = sized(
         horizon=_h, population=_p, elites=4, iterations=1, keep_elites=0.0, policy_fraction=1.0)
+
+#: Not a plan: the checkpoint's own DDPG actor acting alone on the encoded observation, timed
+#: like the plans: the strongest baseline a guided plan has to beat. Drawn as a line, not a
+#: point of the front.
+ACTOR = "actor"
 
 FIELDS = [
     "checkpoint", "config", "preset", "horizon", "population", "elites", "iterations",
@@ -115,7 +129,41 @@ def checkpoint_name(arg: str) -> str:
     return path.stem if path.suffix == ".safetensors" else path.name
 
 
-def build(ckpt: Checkpoint, config: str, seed: int = 0) -> MPPIController:
+class ActorController:
+    """The checkpoint's DDPG actor on the encoded observation, with the planner's ``act`` /
+    ``reset`` and size attributes (all 0), so :func:`play` and :func:`measure` time it alike.
+
+    Raises:
+        ValueError: If the checkpoint holds no actor (a ``--mode dynamics`` one).
+    """
+
+    horizon = population = elites = iterations = num_policy_samples = 0
+    noise_beta = keep_elites = 0.0
+
+    def __init__(self, ckpt: Checkpoint) -> None:
+        if "actor" not in PolicyGuidance.stored(ckpt):
+            raise ValueError("configuration 'actor' needs a checkpoint with a DDPG actor (one "
+                             "trained with --mode ddpg); this one holds none")
+        self.encoder = LatentEncoder(ckpt, device="cpu")
+        self.actor, _ = load_policy(ckpt)
+        self.low, self.high = recorded_action_bounds(
+            ckpt.config.get("action_space"), ckpt.model.action_dim, "ActorController")
+
+    def reset(self) -> None:
+        """Nothing to forget: the actor is memoryless."""
+
+    def act(self, obs: Any) -> np.ndarray:
+        """The actor's mean action for ``obs``, rescaled from ``[-1, 1]`` to the env's bounds."""
+        with torch.no_grad():
+            a = self.actor(torch.as_tensor(self.encoder(obs)).unsqueeze(0))[0].numpy()
+        return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+
+def build(ckpt: Checkpoint, config: str, seed: int = 0) -> MPPIController | ActorController:
+    """The controller of ``config`` for ``ckpt``: an :class:`MPPIController`, or for
+    :data:`ACTOR` the checkpoint's own actor."""
+    if config == ACTOR:
+        return ActorController(ckpt)
     preset, overrides = CONFIGS[config]
     return MPPIController.from_preset(ckpt, preset, device="cpu", seed=seed, **overrides)
 
@@ -153,7 +201,8 @@ def measure(ckpt: Checkpoint, config: str, episodes: int, max_steps: int | None
         env.close()
     rows = planner.population + planner.num_policy_samples
     return {
-        "config": config, "preset": CONFIGS[config][0], "horizon": planner.horizon,
+        "config": config, "preset": "" if config == ACTOR else CONFIGS[config][0],
+        "horizon": planner.horizon,
         "population": planner.population, "elites": planner.elites,
         "iterations": planner.iterations, "noise_beta": planner.noise_beta,
         "keep_elites": planner.keep_elites, "policy_samples": planner.num_policy_samples,
@@ -237,7 +286,10 @@ def starred_config(configs: list[str], mark: str) -> str | None:
 
 
 def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms: float) -> None:
-    """Return against ms per action for one checkpoint's rows, the front drawn, ``mark`` starred."""
+    """Return against ms per action for one checkpoint's rows, the front drawn, ``mark`` starred,
+    the actor's row (if measured) a horizontal line."""
+    actor = [r for r in rows if r["config"] == ACTOR]
+    rows = [r for r in rows if r["config"] != ACTOR]
     ms = [float(r["ms_per_action_mean"]) for r in rows]
     ret = [float(r["return_mean"]) for r in rows]
     std = [float(r["return_std"]) for r in rows]
@@ -267,6 +319,10 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
     if paper:
         ax.axhline(0.9 * float(paper[0]["return_mean"]), color="grey", linestyle="--",
                    linewidth=1, label="90% of the paper setting's return")
+    if actor:
+        ms_actor = float(actor[0]["ms_per_action_mean"])
+        ax.axhline(float(actor[0]["return_mean"]), color="black", linewidth=1,
+                   label=f"the checkpoint's actor alone ({ms_actor:.1f} ms per action)")
     ax.axvline(budget_ms, color="grey", linestyle=":", linewidth=1,
                label=f"{budget_ms:g} ms ({1000 / budget_ms:g} Hz)")
     ax.set_xscale("log")
@@ -288,7 +344,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None,
                         help="cap each episode at this many actions (a quick smoke run)")
     parser.add_argument("--configs", default=",".join(CONFIGS),
-                        help=f"comma-separated subset of: {', '.join(CONFIGS)}")
+                        help=f"comma-separated subset of: {', '.join(CONFIGS)}; and {ACTOR!r}, "
+                             "the checkpoint's own DDPG actor alone")
     parser.add_argument("--out", default="results/mppi_pareto", help="folder for CSV and PNGs")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--mark", default="realtime", help="configuration starred in the plots")
@@ -300,9 +357,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="measure nothing: redraw the plots of the CSV in --out")
     args = parser.parse_args(argv)
     configs = [c for c in args.configs.split(",") if c]
-    unknown = [c for c in configs if c not in CONFIGS]
+    unknown = [c for c in configs if c not in CONFIGS and c != ACTOR]
     if unknown or not configs:
-        parser.error(f"unknown or no configuration(s) {unknown}; choose from {list(CONFIGS)}")
+        parser.error(f"unknown or no configuration(s) {unknown}; choose from "
+                     f"{[*CONFIGS, ACTOR]}")
     if args.episodes < 1 or (args.max_steps is not None and args.max_steps < 1):
         parser.error("--episodes and --max-steps must be >= 1")
     torch.set_num_threads(args.threads)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,8 @@ import torch
 
 from latentwrap.validation import check_bool, check_float, check_int
 
-__all__ = ["DEFAULTS", "GUIDED_PRESETS", "PRESETS", "check_memory", "check_settings",
+__all__ = ["DEFAULTS", "MAX_MODEL_STEPS", "PRESETS", "UNGUIDED_PRESETS", "check_compute",
+           "check_memory", "check_settings",
            "memory_estimate", "memory_limit", "preset_settings"]
 
 #: The paper's settings (TCRL-dynamics): what MPPIController uses for what it is not given.
@@ -41,18 +41,18 @@ DEFAULTS: dict[str, Any] = {
 #: ============  =======  ==========  ======  ==========  ==========  ===========  ============
 #: ``paper``     12       512         64      6           0 (white)   0            off
 #: ``fast``      12       128         16      3           2           0.3          if stored
-#: ``realtime``  6        16          4       1           2           0            needed, with
-#:                                                                                 16 policy
+#: ``realtime``  6        16          4       1           2           0            16 policy
 #:                                                                                 samples
+#: (no actor)    12       32          4       1           2           0            off
 #: ============  =======  ==========  ======  ==========  ==========  ===========  ============
 #:
 #: ``"policy_guidance": "auto"`` guides the plan when the checkpoint holds a DDPG actor and
-#: critic. ``realtime``'s few samples keep the return only with the actor's proposals and the
-#: critic's value at its short horizon (``policy_fraction=1``: as many policy samples as
-#: sampled ones): at one thread it kept 1.16-4.59x the paper setting's return at a fortieth of
-#: its latency on four zoo latents, but 0.50x on one whose actor is weak. Latency and return of
-#: each, per checkpoint: ``docs/planning.md``, measured by ``benchmarks/mppi_pareto.py`` and
-#: ``benchmarks/mppi_latency.py``.
+#: critic. ``realtime`` has two sizes, one per kind of checkpoint: with an actor and critic, a
+#: short plan with as many actor-proposed sequences as sampled ones and the critic's value at
+#: the horizon (the value stands in for the steps not planned); without them (a ``--mode
+#: dynamics`` checkpoint, or ``policy_guidance=False``), the full horizon with a small smooth
+#: population, :data:`UNGUIDED_PRESETS`. Their latency and return per checkpoint, beside the
+#: checkpoint's own actor: ``docs/planning.md`` (``benchmarks/mppi_pareto.py``).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "fast": {"population": 128, "elites": 16, "iterations": 3, "noise_beta": 2.0,
@@ -62,15 +62,13 @@ PRESETS: dict[str, dict[str, Any]] = {
                  "policy_guidance": "auto"},
 }
 
-#: The presets sized for a guided plan, and the warning each gives without an actor and critic.
-GUIDED_PRESETS: dict[str, str] = {
-    "realtime": (
-        "preset 'realtime' is sized for a plan guided by a DDPG actor and critic, which this "
-        "checkpoint does not hold (or policy_guidance=False was passed); its return was measured "
-        "only with guidance. Use a checkpoint trained with --mode ddpg, or the 'fast' preset."
-    ),
+#: The sizes a preset takes instead of its own where the plan is not guided: a guided preset's
+#: few samples lean on the actor's proposals and the critic's value, which an unguided plan
+#: has to make up with a longer horizon and more samples.
+UNGUIDED_PRESETS: dict[str, dict[str, Any]] = {
+    "realtime": {"horizon": 12, "population": 32, "elites": 4, "iterations": 1,
+                 "noise_beta": 2.0, "keep_elites": 0.0, "policy_guidance": False},
 }
-
 
 
 def preset_settings(preset: str, overrides: dict[str, Any], *, policy_stored: bool
@@ -78,20 +76,25 @@ def preset_settings(preset: str, overrides: dict[str, Any], *, policy_stored: bo
     """The constructor arguments of ``preset`` with ``overrides``, for a checkpoint that holds a
     DDPG actor and critic or not (``policy_stored``), which ``"auto"`` guidance follows.
 
-    Warns (``UserWarning``) when a preset of :data:`GUIDED_PRESETS` ends up unguided.
+    A preset of :data:`UNGUIDED_PRESETS` whose plan ends up unguided (nothing stored, or
+    ``policy_guidance=False`` among ``overrides``) takes its unguided sizes; ``overrides`` still
+    replace them.
 
     Example:
         >>> s = preset_settings("realtime", {"seed": 0}, policy_stored=True)
         >>> s["horizon"], s["population"], s["policy_guidance"], s["seed"]
         (6, 16, True, 0)
+        >>> s = preset_settings("realtime", {}, policy_stored=False)
+        >>> s["horizon"], s["population"], s["policy_guidance"]
+        (12, 32, False)
     """
     if not isinstance(preset, str) or preset not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
     settings = {**DEFAULTS, **PRESETS[preset], **overrides}
     if isinstance(settings["policy_guidance"], str) and settings["policy_guidance"] == "auto":
         settings["policy_guidance"] = policy_stored
-    if preset in GUIDED_PRESETS and settings["policy_guidance"] is False:
-        warnings.warn(GUIDED_PRESETS[preset], UserWarning, stacklevel=3)
+    if preset in UNGUIDED_PRESETS and settings["policy_guidance"] is False:
+        settings = {**DEFAULTS, **UNGUIDED_PRESETS[preset], **overrides}
     return settings
 
 
@@ -222,4 +225,31 @@ def check_memory(n: int, rows: int, horizon: int, action_dim: int, model: Any, *
             f"{horizon} through a latent of {model.latent_dim} needs about {need / 2**30:.2f} GiB, "
             f"more than the {limit / 2**30:.2f} GiB {where}; lower population or horizon, or "
             "plan fewer envs at once"
+        )
+
+
+#: The most latent-model steps one plan may take per env: 2,700 times the paper setting's
+#: 36,864 (512 sequences x 12 steps x 6 iterations), minutes per action on a CPU.
+MAX_MODEL_STEPS = 10**8
+
+
+def check_compute(rows: int, horizon: int, iterations: int) -> None:
+    """Raises ``ValueError`` when one plan would take more than :data:`MAX_MODEL_STEPS` model
+    steps (``rows`` sequences x ``horizon`` x ``iterations``), naming the largest factor: such a
+    plan never returns in any useful time.
+
+    Example:
+        >>> check_compute(512, 12, 10**9)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: iterations=1000000000 makes every plan 6.1e+12 model steps ... lower iterations
+    """
+    steps = rows * horizon * iterations
+    if steps > MAX_MODEL_STEPS:
+        name, value = max((("population", rows), ("horizon", horizon),
+                           ("iterations", iterations)), key=lambda kv: kv[1])
+        raise ValueError(
+            f"{name}={value} makes every plan {steps:.2g} model steps ({rows} sequences x "
+            f"horizon {horizon} x {iterations} iterations; the paper setting takes 36,864), "
+            f"more than the {MAX_MODEL_STEPS:.0e} allowed; lower {name}"
         )

@@ -4,10 +4,10 @@ encoder/dynamics/reward are trained, and the checkpoint drives an MPPIController
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from latentwrap import MPPIController, load_checkpoint, make_env_from_checkpoint
+from latentwrap.planner_settings import UNGUIDED_PRESETS
 from pretrain.config import Config
 from pretrain.trainer import Trainer
 
@@ -65,11 +65,13 @@ def test_dynamics_mode_plans_with_a_named_preset_and_its_overrides(tmp_path) -> 
     # the preset's sizes and noise, the override's horizon; no actor stored: no guidance
     assert (planner.population, planner.elites, planner.iterations) == (128, 16, 3)
     assert planner.noise_beta == 2.0 and planner.horizon == 3 and not planner.policy_guidance
-    # the guided preset plans unguided here (dynamics mode has no actor), with a warning
-    with pytest.warns(UserWarning, match="'realtime' is sized for a plan guided"):
-        planner = Trainer(Config(**{**cfg.to_dict(), "planner": {"preset": "realtime"},
-                                    "out": str(tmp_path / "r")}), progress=False).planner
-    assert (planner.horizon, planner.population, planner.iterations) == (6, 16, 1)
+    # realtime plans with its unguided sizes here (dynamics mode has no actor)
+    planner = Trainer(Config(**{**cfg.to_dict(), "planner": {"preset": "realtime"},
+                                "out": str(tmp_path / "r")}), progress=False).planner
+    sizes = UNGUIDED_PRESETS["realtime"]
+    assert (planner.horizon, planner.population, planner.iterations) == (
+        sizes["horizon"], sizes["population"], sizes["iterations"])
+    assert not planner.policy_guidance
     paper = Trainer(Config(**{**cfg.to_dict(), "planner": {}, "out": str(tmp_path / "p")}),
                     progress=False).planner
     assert (paper.population, paper.iterations, paper.noise_beta) == (512, 6, 0.0)

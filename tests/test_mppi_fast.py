@@ -17,6 +17,7 @@ from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.envs import make_env_from_checkpoint
 from latentwrap.model import WorldModel
 from latentwrap.mppi import MPPIController
+from latentwrap.planner_settings import UNGUIDED_PRESETS
 from latentwrap.policy import Actor, Critic
 from latentwrap.sampling import coloured_noise
 
@@ -193,11 +194,20 @@ def test_presets_set_their_sizes_and_guide_only_where_the_checkpoint_has_a_polic
     assert realtime.policy_guidance and realtime.num_policy_samples == 16
     assert realtime._memory.count == 0
     assert realtime.act(np.zeros(3, np.float32)).shape == (1,)
-    # without an actor and critic the guided preset still plans, and says what it lacks
-    with pytest.warns(UserWarning, match="'realtime' is sized for a plan guided by a DDPG"):
-        override = MPPIController.from_preset(pendulum_ckpt, "realtime", population=32)
-    assert override.population == 32 and override.iterations == 1
-    assert not override.policy_guidance
+    # without an actor and critic, realtime takes its unguided sizes, without a warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        unguided = MPPIController.from_preset(pendulum_ckpt, "realtime", seed=0)
+    sizes = UNGUIDED_PRESETS["realtime"]
+    assert (unguided.horizon, unguided.population, unguided.elites, unguided.iterations) == (
+        sizes["horizon"], sizes["population"], sizes["elites"], sizes["iterations"])
+    assert not unguided.policy_guidance and unguided.num_policy_samples == 0
+    assert unguided.noise_beta == sizes["noise_beta"]
+    assert unguided.act(np.zeros(3, np.float32)).shape == (1,)
+    # so does a checkpoint with a policy when guidance is turned off; overrides still win
+    off = MPPIController.from_preset(with_policy(pendulum_ckpt, tmp_path / "off"), "realtime",
+                                     policy_guidance=False, population=48)
+    assert (off.horizon, off.population, off.policy_guidance) == (sizes["horizon"], 48, False)
     with pytest.raises(ValueError, match=r"preset must be one of \['fast', 'paper', 'realtime'\]"):
         MPPIController.from_preset(pendulum_ckpt, "turbo")
     with pytest.raises(TypeError, match="ckpt must be a checkpoint path"):
@@ -290,3 +300,20 @@ def test_a_nan_observation_is_refused_with_a_fix_the_planner_has() -> None:
     with pytest.raises(ValueError, match="MPPIController: observation entry 'position'") as info:
         planner.act(obs)
     assert "check_finite" not in str(info.value)  # the planner has no such switch
+
+
+def test_sizes_whose_plan_never_returns_are_refused_up_front(pendulum_ckpt) -> None:
+    # a horizon that cannot fit is refused by the memory estimate, before any allocation (it
+    # was a bare MemoryError); sizes that fit but take forever by their cost (act used to hang)
+    with pytest.raises(ValueError, match=r"x horizon 1000000000000 .* needs about .* GiB"):
+        MPPIController(pendulum_ckpt, horizon=10**12)
+    for sizes, named in (({"iterations": 10**9}, "iterations=1000000000"),
+                         ({"horizon": 5000, "population": 10, "elites": 4, "iterations": 3000},
+                          "horizon=5000")):
+        with pytest.raises(ValueError, match=rf"{named} makes every plan .* model steps .* "
+                                             rf"lower {named.split('=')[0]}"):
+            MPPIController(pendulum_ckpt, **sizes)
+    # the limit is the product, not any one factor: a long horizon of few samples plans
+    planner = MPPIController(pendulum_ckpt, horizon=2000, population=8, elites=2, iterations=1,
+                             seed=0)
+    assert planner.act(np.zeros(3, np.float32)).shape == (1,)
