@@ -423,9 +423,12 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
 def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") -> dict[str, Any]:
     """Writes every card into ``docs/zoo/``, ``docs/zoo.md`` and the README's table (``readme``
     ``None``: not the README, and not ``index.json`` either); returns the updated index."""
+    import planning_cards
+
     index = read_index()
     for name, e in index["latents"].items():
-        e.update(card(name, e, docs / "zoo"))
+        write = planning_cards.card if e.get("mode") == "dynamics" else card
+        e.update(write(name, e, docs / "zoo"))
         print(f"{docs.name}/zoo/{name}.md")
     if readme is None:
         return index

@@ -8,11 +8,12 @@ writes, with its provenance (command, git revision, CPU model, torch version, th
 
 - ``openloop``: ``openloop.csv``, the model's open-loop prediction error by horizon on fresh
   episodes (reset seeds 10000 + i, never an evaluation start), under the checkpoint's own DDPG
-  actor and under uniform random actions: from a start every ``--stride`` agent steps, the latent
-  is rolled ``--horizon`` steps through the dynamics on the actions taken, and at each horizon
-  ``h`` the prediction is compared with the momentum encoder's latent of the observation seen
-  (cosine similarity, the training target) and the predicted reward with the reward received
-  (absolute error); ``openloop.json`` holds the provenance;
+  actor (or, for a checkpoint without one, under ``MPPIController.from_preset(ckpt,
+  "realtime")``'s plans) and under uniform random actions: from a start every ``--stride``
+  agent steps, the latent is rolled ``--horizon`` steps through the dynamics on the actions
+  taken, and at each horizon ``h`` the prediction is compared with the momentum encoder's
+  latent of the observation seen (cosine similarity, the training target) and the predicted
+  reward with the reward received (absolute error); ``openloop.json`` holds the provenance;
 - ``cost``: ``cost.json``, the time per env step of the raw env and of the same env wrapped in
   ``LatentObservationWrapper`` (random actions, one thread, ``--cost-steps`` steps, best of 3);
 - ``sac``: ``sac/<variant>-seed<S>.csv`` / ``.json``, one ``benchmarks/sac_comparison.py`` run
@@ -50,11 +51,14 @@ from latentwrap import (
     make_env_from_checkpoint,
 )
 from latentwrap.encoder import LatentEncoder
+from latentwrap.mppi import MPPIController
 from latentwrap.policy import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("openloop", "cost", "sac", "random")
 SAC_RUNS = ("raw:1", "latent:1", "raw:2", "latent:2")
+#: The plan that acts in the open-loop episodes of a checkpoint without an actor.
+PLANNER_PRESET = "realtime"
 
 
 def provenance(threads: int) -> dict[str, Any]:
@@ -70,12 +74,16 @@ def episode(ckpt: Any, policy: str, seed: int) -> tuple[list[Any], np.ndarray, n
     env = make_env_from_checkpoint(ckpt)
     encode = LatentEncoder(ckpt, device="cpu")
     actor = load_policy(ckpt)[0] if policy == "actor" else None
+    planner = (MPPIController.from_preset(ckpt, PLANNER_PRESET, device="cpu", seed=seed)
+               if policy == "planner" else None)
     rng = np.random.default_rng(seed)
     low, high = ckpt.action_low, ckpt.action_high
     obs, _ = env.reset(seed=seed)
     observations, actions, rewards = [obs], [], []
     while True:
-        if actor is None:
+        if planner is not None:
+            a = ((planner.act(obs) - low) / (high - low) * 2.0 - 1.0).astype(np.float32)
+        elif actor is None:
             a = rng.uniform(-1.0, 1.0, size=low.shape).astype(np.float32)
         else:
             with torch.no_grad():
@@ -120,7 +128,7 @@ def openloop_errors(ckpt: Any, policy: str, *, episodes: int, horizon: int,
 
 def measure_openloop(ckpt: Any, out: Path, args: argparse.Namespace) -> None:
     has_actor = any(k.startswith("actor.") for k in ckpt.tensors)
-    policies = ["actor", "random"] if has_actor else ["random"]
+    policies = ["actor", "random"] if has_actor else ["planner", "random"]
     rows = []
     for policy in policies:
         result = openloop_errors(ckpt, policy, episodes=args.episodes, horizon=args.horizon,

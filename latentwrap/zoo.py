@@ -11,6 +11,15 @@ and ``index.json``, which records each file's SHA-256 and the figures on its car
 (``docs/zoo/<name>.md``). A file that is missing or does not match its hash raises
 :class:`~latentwrap.CheckpointError` naming the file and how to reinstall.
 
+Two kinds of latent ship, named in the table's ``kind`` column and by :func:`kind`:
+
+- ``ddpg`` (a task's plain name, ``cartpole-swingup``): trained with its own DDPG agent
+  (``--mode ddpg``), for model-free agents on the latent and for plans guided by the stored
+  actor and critic;
+- ``dynamics`` (``cartpole-swingup-dynamics``): trained on data its own MPPI plans collected
+  (``--mode dynamics``, the paper's TCRL-dynamics, at the paper's per-task action repeat), no
+  actor and no critic, for planning only (``MPPIController.from_preset(name, "realtime")``).
+
 ``python -m latentwrap zoo`` prints the zoo as a table.
 
 Example:
@@ -19,6 +28,8 @@ Example:
     True
     >>> zoo.entry("cartpole-swingup")["env_id"]
     'dm_control/cartpole-swingup-v0'
+    >>> zoo.kind("cartpole-swingup")
+    'ddpg'
     >>> zoo.resolve_name("cartpole-swingp")
     Traceback (most recent call last):
     ...
@@ -38,13 +49,18 @@ from typing import Any
 
 from latentwrap.errors import CheckpointError
 
-__all__ = ["UnknownLatentError", "ZOO_DIR", "entry", "names", "path", "resolve_name", "table"]
+__all__ = ["KINDS", "UnknownLatentError", "ZOO_DIR", "entry", "kind", "names", "path",
+           "resolve_name", "table"]
 
 ZOO_DIR = Path(__file__).resolve().parent / "latents"
 """Where the zoo's files are installed."""
 INDEX = "index.json"
 _REINSTALL = ("reinstall latentwrap to restore it (pip install --force-reinstall --no-deps "
               "latentwrap, or pip install -e . again in a checkout)")
+
+
+#: What each kind of latent is for, as the table's ``kind`` column says it.
+KINDS = {"ddpg": "features + actor (DDPG)", "dynamics": "planning only (MPPI)"}
 
 
 class UnknownLatentError(FileNotFoundError):
@@ -66,9 +82,26 @@ def _index() -> dict[str, dict[str, Any]]:
     return latents
 
 
-def names() -> list[str]:
-    """The zoo's names, sorted."""
-    return sorted(_index())
+def names(kind: str | None = None) -> list[str]:
+    """The zoo's names, sorted; only those of ``kind`` (a key of :data:`KINDS`) if given.
+
+    Raises:
+        ValueError: For a ``kind`` that is not a key of :data:`KINDS`.
+    """
+    if kind is None:
+        return sorted(_index())
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {sorted(KINDS)}, got {kind!r}")
+    return sorted(n for n, e in _index().items() if (e.get("mode") or "ddpg") == kind)
+
+
+def kind(name: str) -> str:
+    """``"ddpg"`` or ``"dynamics"``: how ``name`` was trained, so what it is for (:data:`KINDS`).
+
+    Raises:
+        UnknownLatentError: If ``name`` is not in the zoo.
+    """
+    return entry(name).get("mode") or "ddpg"
 
 
 def entry(name: str) -> dict[str, Any]:
@@ -144,10 +177,12 @@ def _fmt(value: Any, spec: str = ".1f") -> str:
 
 
 def table() -> str:
-    """The zoo as a Markdown table: name, env id, env steps, TCRL return beside the authors'
-    mean at the same budget, SAC on raw states / on the latent at 50k env steps, and whether the
-    latent wins, ties or loses against raw states there (its card says why)."""
-    head = ["name", "env id", "env steps", "TCRL return", "authors' mean (at)",
+    """The zoo as a Markdown table: name, kind (:data:`KINDS`), env id, env steps, the training
+    run's last evaluation return (the greedy actor, or the greedy plan for a ``dynamics``
+    latent) beside the authors' mean at the same budget, SAC on raw states / on the latent at
+    50k env steps, and whether the latent wins, ties or loses against raw states there (its card
+    says why)."""
+    head = ["name", "kind", "env id", "env steps", "TCRL return", "authors' mean (at)",
             "SAC raw / latent (50k)", "latent vs raw"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for name in names():
@@ -156,7 +191,8 @@ def table() -> str:
         authors = _fmt(e.get("authors_mean"))
         if e.get("authors_step"):
             authors += f" ({e['authors_step'] // 1000}k)"
-        lines.append(f"| {name} | `{e['env_id']}` | {e['env_steps']:,} | "
+        lines.append(f"| {name} | {KINDS[e.get('mode') or 'ddpg']} | `{e['env_id']}` | "
+                     f"{e['env_steps']:,} | "
                      f"{_fmt(e.get('eval_return'))} | {authors} | {sac} | "
                      f"{e.get('sac_verdict') or '-'} |")
     return "\n".join(lines)

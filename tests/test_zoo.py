@@ -137,6 +137,13 @@ def test_the_command_prints_one_row_per_name() -> None:
     assert [r.split(" | ")[0][2:] for r in rows] == NAMES
     for row, name in zip(rows, NAMES, strict=True):
         assert f"{zoo.entry(name)['env_steps']:,}" in row
+        # the kind column says what the latent is for, as the index records how it was trained
+        assert row.split(" | ")[1] == zoo.KINDS[zoo.kind(name)]
+        if zoo.kind(name) == "dynamics":  # no actor: no SAC comparison, a planning card
+            assert row.rstrip(" |").split(" | ")[-1] == "-"
+            card = (ROOT / "docs" / "zoo" / f"{name}.md").read_text()
+            assert "## Planning on the same starts" in card
+            continue
         # the verdict column says what the card's own sentence says
         word = row.rstrip(" |").split(" | ")[-1].split(";")[0]
         sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
@@ -304,3 +311,11 @@ def test_raw_runs_are_copied_from_an_earlier_result_with_its_provenance(
     [(source, copied)] = facts["copied"].items()
     assert source.endswith("earlier.json") and copied["seeds"] == [1, 2]
     assert copied["git_revision"] == "old" and "--seeds 1 2" in copied["command"]
+
+
+def test_kinds_split_the_names_and_an_unknown_kind_is_refused() -> None:
+    by_kind = {k: zoo.names(k) for k in zoo.KINDS}
+    assert sorted(sum(by_kind.values(), [])) == NAMES
+    assert all(zoo.entry(n).get("mode", "ddpg") == k for k, ns in by_kind.items() for n in ns)
+    with pytest.raises(ValueError, match=r"kind must be one of \['ddpg', 'dynamics'\]"):
+        zoo.names("ppo")

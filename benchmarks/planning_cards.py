@@ -1,0 +1,269 @@
+"""Cards of the zoo's planning latents, and the table of every controller on the same starts.
+
+    python benchmarks/planning_cards.py table     # the same-starts table of docs/planning.md
+
+A planning latent (``--mode dynamics``, a zoo name ending in ``-dynamics``) has no actor, so its
+card is about plans: the planning return against env steps, the model's open-loop error over the
+plan horizon, and what each controller scores on the same seeded starts, beside the task's DDPG
+latent (its own actor alone, its guided plans, its unguided plans). Every figure comes from
+committed files:
+
+- training: ``<run>/eval.csv``, ``<run>/config.json`` (the planner that collected the data) and
+  ``<run>/provenance.json`` (``benchmarks/learning.py``);
+- the model: ``results/zoo/NAME/openloop.csv`` (``benchmarks/zoo_measure.py NAME --what
+  openloop``: under the ``realtime`` plan and under random actions);
+- the controllers: ``results/mppi_pareto/NAME/mppi_pareto.csv`` and
+  ``results/mppi_pareto/TASK/mppi_pareto.csv`` (``benchmarks/mppi_pareto.py``: episode ``i``
+  from ``env.reset(seed=i)`` for every row, so the rows of both latents share their starts).
+
+``python benchmarks/zoo_cards.py cards`` writes these cards with the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+PARETO = ROOT / "results" / "mppi_pareto"
+SUFFIX = "-dynamics"
+#: The real-time budget a recommendation keeps to: 50 plans a second.
+BUDGET_MS = 20.0
+#: Horizons the card's open-loop table shows (the plan horizon is 12).
+HORIZONS = (1, 2, 4, 6, 8, 10, 12, 16, 20)
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def task_of(name: str) -> str:
+    """``"cartpole-swingup-dynamics"`` -> ``"cartpole-swingup"`` (a DDPG latent's own name)."""
+    return name[: -len(SUFFIX)] if name.endswith(SUFFIX) else name
+
+
+def label(row: dict[str, str]) -> str:
+    """What a controller row is, in words: the actor, a preset, or a plan of named sizes."""
+    config = row["config"]
+    if config == "actor":
+        return "the DDPG latent's own actor alone"
+    guided = int(row["policy_samples"]) > 0
+    kind = "guided plan" if guided else "unguided plan"
+    name = f"`{config}`" if config in ("paper", "fast", "realtime") else config
+    return f"{kind} {name}"
+
+
+def controllers(task: str, pareto: Path = PARETO) -> list[dict[str, Any]]:
+    """Every measured controller of ``task``: the DDPG latent's rows (``latent`` ``"ddpg"``) and
+    the planning latent's (``"dynamics"``), each with its ms per action, return mean and std over
+    the same seeded episodes, and what it needs (``guided``: the DDPG actor and critic)."""
+    out = []
+    for latent, folder in (("ddpg", task), ("dynamics", task + SUFFIX)):
+        table = pareto / folder / "mppi_pareto.csv"
+        for r in _read_csv(table) if table.exists() else []:
+            out.append({"latent": latent, "name": folder, "config": r["config"],
+                        "label": label(r), "ms": float(r["ms_per_action_mean"]),
+                        "return": float(r["return_mean"]), "std": float(r["return_std"]),
+                        "episodes": int(r["episodes"]),
+                        "guided": r["config"] == "actor" or int(r["policy_samples"]) > 0,
+                        "revision": r["git_revision"], "load": r["load_average"]})
+    return out
+
+
+def recommend(rows: list[dict[str, Any]], budget_ms: float = BUDGET_MS) -> str:
+    """One sentence: the best controller within ``budget_ms``, the best one that needs no actor
+    within it, and the paper setting of the planning latent, each with its return and cost.
+
+    Example:
+        >>> rows = [
+        ...     {"latent": "ddpg", "name": "t", "config": "actor", "label": "the actor",
+        ...      "ms": 0.3, "return": 800.0, "guided": True},
+        ...     {"latent": "dynamics", "name": "t-dynamics", "config": "realtime",
+        ...      "label": "plan", "ms": 12.0, "return": 780.0, "guided": False}]
+        >>> recommend(rows)  # doctest: +NORMALIZE_WHITESPACE
+        'Pick the actor of `t` (800.0 at 0.3 ms per action); without an actor, plan of
+        `t-dynamics` (780.0 at 12.0 ms, 0.97 of the actor).'
+    """
+    fast = [r for r in rows if r["ms"] <= budget_ms]
+    if not fast:
+        return f"No controller measured for this task runs within {budget_ms:g} ms per action."
+    best = max(fast, key=lambda r: r["return"])
+    text = (f"Pick {best['label']} of `{best['name']}` ({best['return']:.1f} at "
+            f"{best['ms']:.1f} ms per action)")
+    free = [r for r in fast if not r["guided"]]
+    actor = next((r for r in rows if r["config"] == "actor"), None)
+    if best["guided"] and free:
+        alt = max(free, key=lambda r: r["return"])
+        versus = f", {alt['return'] / actor['return']:.2f} of the actor" if actor and actor[
+            "return"] > 0 else ""
+        text += (f"; without an actor, {alt['label']} of `{alt['name']}` ({alt['return']:.1f} "
+                 f"at {alt['ms']:.1f} ms{versus})")
+    return text + "."
+
+
+def same_starts_table(tasks: list[str], pareto: Path = PARETO) -> str:
+    """The Markdown table of every controller of ``tasks`` on the same seeded starts, with one
+    recommendation line per task below it."""
+    lines = ["| task | latent | controller | needs | ms per action | return (mean +/- std) | "
+             "of the actor | of the planning latent's paper setting |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    advice = []
+    for task in tasks:
+        rows = controllers(task, pareto)
+        if not rows:
+            continue
+        actor = next((r["return"] for r in rows if r["config"] == "actor"), None)
+        paper = next((r["return"] for r in rows if r["latent"] == "dynamics"
+                      and r["config"] == "paper"), None)
+        order = {"actor": 0}
+        for r in sorted(rows, key=lambda r: (r["latent"], order.get(r["config"], 1), -r["ms"])):
+            needs = "actor and critic" if r["guided"] else "nothing"
+            frac_actor = f"{r['return'] / actor:.2f}" if actor else "-"
+            frac_paper = f"{r['return'] / paper:.2f}" if paper and r["latent"] == "dynamics" \
+                else "-"
+            lines.append(f"| {task} | `{r['name']}` | {r['label']} | {needs} | {r['ms']:.1f} | "
+                         f"{r['return']:.1f} +/- {r['std']:.1f} | {frac_actor} | {frac_paper} |")
+        advice.append(f"- **{task}**: {recommend(rows)}")
+    return "\n".join(lines + [""] + advice)
+
+
+def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
+         ) -> dict[str, Any]:
+    """Writes ``NAME.md`` and ``NAME.png`` of planning latent ``name`` into ``cards_dir``;
+    returns the figures for the zoo's index."""
+    task = task_of(name)
+    run = ROOT / e["run"]
+    results = ROOT / "results" / "zoo" / name
+    curve = {int(r["env_step"]): float(r["eval_return"]) for r in _read_csv(run / "eval.csv")}
+    config = _load_json(run / "config.json")
+    prov = _load_json(run / "provenance.json").get("segments", [])
+    wall = sum(s.get("wall_time_s", 0.0) for s in prov)
+    planner = config.get("planner") or {}
+    at = max((s for s in curve if s <= e["env_steps"]), default=None)
+    lines = [f"# {name}", "",
+             f"A TCRL-dynamics latent for `{e['env_id']}` (action repeat {e['action_repeat']}), "
+             f"{e['env_steps']:,} env steps of training on data that its own MPPI plans "
+             "collected: no actor, no critic, for planning only. Plan with it by name:", "",
+             "```python", "from latentwrap import MPPIController, make_env_from_checkpoint", "",
+             f'env = make_env_from_checkpoint("{name}")',
+             f'planner = MPPIController.from_preset("{name}", "realtime")',
+             "obs, _ = env.reset(seed=0)", "action = planner.act(obs)", "```", "",
+             f"![{name}]({name}.png)", "", "## Training", "",
+             f"`--mode dynamics`, seed {e.get('seed')}, every action planned by MPPI with "
+             f"{json.dumps(planner) if planner else 'the paper setting'} (collection and the "
+             f"greedy evaluations alike): `{prov[0]['command'] if prov else '?'}` at git "
+             f"revision {', '.join(s['git_revision'] for s in prov) or '?'}, "
+             f"{wall / 60:.0f} minutes of wall time on "
+             f"{', '.join(sorted({s['machine'] for s in prov})) or '?'} at "
+             f"{', '.join(sorted({str(s.get('cores', '?')) for s in prov}))} core(s), "
+             f"{config.get('eval_episodes', '?')} greedy evaluation episodes every "
+             f"{config.get('eval_every', 0):,} env steps.", "",
+             "| env step | planning return |", "| --- | --- |"]
+    lines += [f"| {s:,} | {curve[s]:.1f} |" for s in sorted(curve)]
+    lines += ["", "## The model: open-loop prediction over the plan horizon", ""]
+    openloop = results / "openloop.csv"
+    if openloop.exists():
+        meta = _load_json(results / "openloop.json")
+        by = {(r["policy"], int(r["horizon"])): r for r in _read_csv(openloop)}
+        lines += [f"From a start every {meta.get('stride')} agent steps of "
+                  f"{meta.get('episodes')} fresh episodes per policy, the latent rolled through "
+                  "the dynamics on the actions taken, against the momentum encoder's latent of "
+                  "what was seen (cosine, 1 is perfect) and the reward received (absolute "
+                  f"error): `{meta.get('command')}` at {meta.get('git_revision')} on "
+                  f"{meta.get('machine')}.", "",
+                  "| horizon (agent steps) | cosine, `realtime` plans | reward error, `realtime` "
+                  "plans | cosine, random actions | reward error, random actions |",
+                  "| --- | --- | --- | --- | --- |"]
+        for h in HORIZONS:
+            cells = []
+            for policy in ("planner", "random"):
+                r = by.get((policy, h))
+                cells += ["-", "-"] if r is None else [
+                    f"{float(r['cosine_mean']):.3f}", f"{float(r['reward_error_mean']):.3f}"]
+            if any(c != "-" for c in cells):
+                lines.append(f"| {h} | " + " | ".join(cells) + " |")
+    else:
+        lines.append(f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what "
+                     "openloop --horizon 20`.")
+    rows = controllers(task, pareto)
+    lines += ["", "## Planning on the same starts", ""]
+    if rows:
+        episodes = sorted({r["episodes"] for r in rows})
+        lines += [f"Each row: {', '.join(map(str, episodes))} greedy episodes, episode `i` from "
+                  "`env.reset(seed=i)`, at one thread and batch 1, every action timed "
+                  f"(`benchmarks/mppi_pareto.py`, revisions "
+                  f"{', '.join(sorted({r['revision'] for r in rows}))}); `{task}` is the "
+                  "task's DDPG latent. Its rows and more are in "
+                  "[docs/planning.md](../planning.md).", "",
+                  same_starts_table([task], pareto)]
+    else:
+        lines.append(f"Not measured yet: `python benchmarks/mppi_pareto.py {name} --episodes 10 "
+                     f"--out results/mppi_pareto/{name}`.")
+    lines += ["", "Written by `python benchmarks/zoo_cards.py cards` from the files named above."]
+    cards_dir.mkdir(parents=True, exist_ok=True)
+    (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
+    plot(cards_dir / f"{name}.png", curve, openloop, e["env_steps"])
+    ours = [r for r in rows if r["latent"] == "dynamics"]
+    realtime = next((r for r in ours if r["config"] == "realtime"), None)
+    return {"eval_return": None if at is None else round(curve[at], 1),
+            "authors_mean": None, "authors_step": None, "sac_raw": None, "sac_latent": None,
+            "sac_verdict": None,
+            "realtime_return": None if realtime is None else round(realtime["return"], 1),
+            "realtime_ms": None if realtime is None else round(realtime["ms"], 1)}
+
+
+def plot(out: Path, curve: dict[int, float], openloop: Path, shipped: int) -> None:
+    """The card's figure: the planning return against env steps, the open-loop cosine."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    xs = sorted(curve)
+    axes[0].plot(xs, [curve[s] for s in xs], marker="o", label="greedy plan")
+    axes[0].axvline(shipped, color="k", ls=":", lw=1, label="shipped checkpoint")
+    axes[0].set(title="training (TCRL-dynamics)", xlabel="env steps", ylabel="eval return")
+    axes[0].legend(fontsize=7)
+    if openloop.exists():
+        rows = _read_csv(openloop)
+        for policy, name in (("planner", "realtime plans"), ("random", "random actions")):
+            pts = [(int(r["horizon"]), float(r["cosine_mean"])) for r in rows
+                   if r["policy"] == policy]
+            if pts:
+                axes[1].plot(*zip(*pts, strict=True), label=name)
+        axes[1].axvline(12, color="gray", ls="--", lw=1, label="plan horizon")
+        axes[1].legend(fontsize=7)
+    else:
+        axes[1].text(0.5, 0.5, "not measured yet", ha="center", transform=axes[1].transAxes)
+    axes[1].set(title="open-loop latent cosine", xlabel="horizon (agent steps)", ylabel="cosine")
+    fig.suptitle(out.stem)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
+def tasks_measured(pareto: Path = PARETO) -> list[str]:
+    """The tasks with a planning latent's rows in ``pareto``."""
+    return sorted(task_of(p.parent.name) for p in pareto.glob(f"*{SUFFIX}/mppi_pareto.csv"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args != ["table"]:
+        print(__doc__.split("\n\n")[1], file=sys.stderr)
+        return 2
+    print(same_starts_table(tasks_measured()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

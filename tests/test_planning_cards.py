@@ -1,0 +1,105 @@
+"""The planning latents' cards and same-starts table: every controller of a task is read from
+both latents' CSVs, and the recommendation picks what the figures say, whichever they are."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import mppi_pareto  # noqa: E402
+import planning_cards  # noqa: E402
+
+
+def write_rows(folder: Path, rows: list[dict[str, object]]) -> None:
+    """A ``mppi_pareto.csv`` with ``rows`` (the fields the cards read; the rest empty)."""
+    folder.mkdir(parents=True)
+    with open(folder / "mppi_pareto.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=mppi_pareto.FIELDS)
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({"episodes": 10, "return_std": 5.0, "git_revision": "abc1234",
+                             "load_average": "2.0", "policy_samples": 0, **r})
+
+
+def row(config: str, ms: float, ret: float, samples: int = 0) -> dict[str, object]:
+    return {"config": config, "ms_per_action_mean": ms, "return_mean": ret,
+            "policy_samples": samples}
+
+
+@pytest.fixture
+def pareto(tmp_path: Path) -> Path:
+    write_rows(tmp_path / "walk", [row("actor", 0.4, 800.0), row("realtime", 15.0, 820.0, 16),
+                                   row("paper", 700.0, 600.0)])
+    write_rows(tmp_path / "walk-dynamics", [row("paper", 600.0, 700.0),
+                                            row("realtime", 12.0, 680.0),
+                                            row("p64x8x2-beta2-keep", 40.0, 760.0)])
+    return tmp_path
+
+
+def test_controllers_of_a_task_come_from_both_latents(pareto: Path) -> None:
+    rows = planning_cards.controllers("walk", pareto)
+    assert {(r["name"], r["config"]) for r in rows} == {
+        ("walk", "actor"), ("walk", "realtime"), ("walk", "paper"), ("walk-dynamics", "paper"),
+        ("walk-dynamics", "realtime"), ("walk-dynamics", "p64x8x2-beta2-keep")}
+    needs = {(r["name"], r["config"]): r["guided"] for r in rows}
+    assert needs[("walk", "actor")] and needs[("walk", "realtime")]
+    assert not needs[("walk-dynamics", "realtime")] and not needs[("walk", "paper")]
+    assert planning_cards.controllers("run", pareto) == []
+
+
+def test_the_recommendation_keeps_to_the_budget_and_names_the_actor_free_choice(
+        pareto: Path) -> None:
+    rows = planning_cards.controllers("walk", pareto)
+    text = planning_cards.recommend(rows)
+    # the best within 20 ms is the guided plan (820 > 800 > 680); the 760 plan is too slow
+    assert text.startswith("Pick guided plan `realtime` of `walk` (820.0 at 15.0 ms")
+    assert "without an actor, unguided plan `realtime` of `walk-dynamics` (680.0 at 12.0 ms, " \
+           "0.85 of the actor)" in text
+    # a wider budget picks the slower plan, which needs nothing, so no alternative is named
+    wide = planning_cards.recommend(rows, budget_ms=50.0)
+    assert wide == ("Pick guided plan `realtime` of `walk` (820.0 at 15.0 ms per action); "
+                    "without an actor, unguided plan p64x8x2-beta2-keep of `walk-dynamics` "
+                    "(760.0 at 40.0 ms, 0.95 of the actor).")
+    only_free = [r for r in rows if not r["guided"]]
+    assert planning_cards.recommend(only_free) == (
+        "Pick unguided plan `realtime` of `walk-dynamics` (680.0 at 12.0 ms per action).")
+    assert "No controller" in planning_cards.recommend(rows, budget_ms=0.1)
+
+
+def test_the_table_gives_fractions_of_the_actor_and_of_the_paper_setting(pareto: Path) -> None:
+    table = planning_cards.same_starts_table(["walk", "run"], pareto)
+    lines = [line for line in table.splitlines() if line.startswith("| walk |")]
+    assert len(lines) == 6 and lines[0].split(" | ")[2] == "the DDPG latent's own actor alone"
+    realtime = next(line for line in lines if "`walk-dynamics` | unguided plan `realtime`" in line)
+    assert realtime.endswith("| 12.0 | 680.0 +/- 5.0 | 0.85 | 0.97 |")
+    guided = next(line for line in lines if "`walk` | guided plan `realtime`" in line)
+    assert "| actor and critic |" in guided and guided.endswith("| 1.02 | - |")
+    assert "- **walk**: Pick" in table and "**run**" not in table
+
+
+def test_a_card_names_its_training_planner_and_every_section(pareto: Path,
+                                                              tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "eval.csv").write_text("env_step,eval_return\n10000,100.0\n20000,650.5\n")
+    (run / "config.json").write_text(json.dumps({"planner": {"population": 64},
+                                                 "eval_episodes": 3, "eval_every": 10000}))
+    (run / "provenance.json").write_text(json.dumps({"segments": [
+        {"command": "python benchmarks/learning.py --mode dynamics", "git_revision": "f00",
+         "machine": "AMD EPYC", "cores": 1, "wall_time_s": 600.0}]}))
+    entry = {"env_id": "dm_control/walk-v0", "action_repeat": 4, "env_steps": 20000, "seed": 1,
+             "run": str(run)}
+    figures = planning_cards.card("walk-dynamics", entry, tmp_path / "cards", pareto)
+    text = (tmp_path / "cards" / "walk-dynamics.md").read_text()
+    assert figures["eval_return"] == 650.5 and figures["realtime_return"] == 680.0
+    assert '{"population": 64}' in text and "10 minutes of wall time on AMD EPYC" in text
+    assert "| 20,000 | 650.5 |" in text
+    assert "Not measured yet: `python benchmarks/zoo_measure.py walk-dynamics" in text
+    assert "## Planning on the same starts" in text and "- **walk**: Pick" in text
+    assert (tmp_path / "cards" / "walk-dynamics.png").stat().st_size > 0
