@@ -27,6 +27,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from zoo_cards import openloop_rows
+
 ROOT = Path(__file__).resolve().parents[1]
 PARETO = ROOT / "results" / "mppi_pareto"
 SUFFIX = "-dynamics"
@@ -172,7 +174,6 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
     openloop = results / "openloop.csv"
     if openloop.exists():
         meta = _load_json(results / "openloop.json")
-        by = {(r["policy"], int(r["horizon"])): r for r in _read_csv(openloop)}
         lines += [f"From a start every {meta.get('stride')} agent steps of "
                   f"{meta.get('episodes')} fresh episodes per policy, the latent rolled through "
                   "the dynamics on the actions taken, against the momentum encoder's latent of "
@@ -182,14 +183,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
                   "| horizon (agent steps) | cosine, `realtime` plans | reward error, `realtime` "
                   "plans | cosine, random actions | reward error, random actions |",
                   "| --- | --- | --- | --- | --- |"]
-        for h in HORIZONS:
-            cells = []
-            for policy in ("planner", "random"):
-                r = by.get((policy, h))
-                cells += ["-", "-"] if r is None else [
-                    f"{float(r['cosine_mean']):.3f}", f"{float(r['reward_error_mean']):.3f}"]
-            if any(c != "-" for c in cells):
-                lines.append(f"| {h} | " + " | ".join(cells) + " |")
+        lines += openloop_rows(_read_csv(openloop), ("planner", "random"), HORIZONS)
     else:
         lines.append(f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what "
                      "openloop --horizon 20`.")

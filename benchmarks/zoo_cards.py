@@ -285,15 +285,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                   f"{meta.get('machine')}.", "",
                   "| horizon | cosine, own actor | reward error, own actor | cosine, random "
                   "actions | reward error, random actions |", "| --- | --- | --- | --- | --- |"]
-        by = {(r["policy"], int(r["horizon"])): r for r in rows}
-        for h in (1, 2, 5, 10, 20, 30, 50):
-            cells = []
-            for policy in ("actor", "random"):
-                r = by.get((policy, h))
-                cells += ["-", "-"] if r is None else [
-                    f"{float(r['cosine_mean']):.3f}", f"{float(r['reward_error_mean']):.3f}"]
-            if any(c != "-" for c in cells):
-                lines.append(f"| {h} | " + " | ".join(cells) + " |")
+        lines += openloop_rows(rows, ("actor", "random"), (1, 2, 5, 10, 20, 30, 50))
     else:
         lines.append(f"Not measured yet: `python benchmarks/zoo_measure.py {name} --what "
                      "openloop`.")
@@ -363,6 +355,23 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
     plot(cards_dir / f"{name}.png", ours, authors, curves, random, openloop, steps, others)
     return figures
+
+
+def openloop_rows(rows: list[dict[str, str]], policies: tuple[str, ...],
+                  horizons: tuple[int, ...]) -> list[str]:
+    """Table rows of ``openloop.csv``: per horizon, the cosine and reward error under each of
+    ``policies``; a horizon measured under none of them is left out."""
+    by = {(r["policy"], int(r["horizon"])): r for r in rows}
+    lines = []
+    for h in horizons:
+        cells = []
+        for policy in policies:
+            r = by.get((policy, h))
+            cells += ["-", "-"] if r is None else [
+                f"{float(r['cosine_mean']):.3f}", f"{float(r['reward_error_mean']):.3f}"]
+        if any(c != "-" for c in cells):
+            lines.append(f"| {h} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
