@@ -1,7 +1,8 @@
 """The Markdown table of ``benchmarks/mppi_pareto.py``'s CSVs: one row per configuration, one
 column per checkpoint, each cell its ms per action, return and fraction of the paper setting's.
 
-Configurations come slowest first (by their mean ms per action over the checkpoints), and a
+The checkpoint's own actor acting alone comes first (``actor``: the strongest baseline), then
+the configurations slowest first (by their mean ms per action over the checkpoints), and a
 configuration a checkpoint has no row for gets an empty cell, so the table shows what is still
 to measure. ``--budget-ms`` marks (in bold) the cells at or under that latency that keep at
 least ``--keep`` of the paper setting's return.
@@ -31,7 +32,10 @@ def read(paths: list[Path]) -> dict[str, dict[str, dict[str, Any]]]:
 
 
 def sizes(row: dict[str, Any]) -> str:
-    """A configuration's sizes: horizon, population x elites x iterations, noise, memory, policy."""
+    """A configuration's sizes: horizon, population x elites x iterations, noise, memory, policy;
+    dashes for the checkpoint's actor acting alone (``actor``), which plans nothing."""
+    if row["config"] == "actor":
+        return "- | - | - | - | -"
     kept = float(row["keep_elites"])
     return (f"{row['horizon']} | {row['population']} x {row['elites']} x {row['iterations']} | "
             f"{float(row['noise_beta']):g} | {kept:g} | {row['policy_samples']}")
@@ -68,7 +72,7 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], budget_ms: float = 20.
     lines = ["| configuration | horizon | population x elites x iterations | noise exponent "
              "| elites kept | policy samples | " + " | ".join(names) + " |",
              "| --- " * (6 + len(names)) + "|"]
-    for config in sorted(configs, key=lambda c: -speed[c]):
+    for config in sorted(configs, key=lambda c: (c != "actor", -speed[c])):  # the actor first
         cells = [cell(table[n].get(config), budget_ms, keep) for n in names]
         lines.append(f"| {config} | {sizes(first[config])} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

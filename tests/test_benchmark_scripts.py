@@ -370,7 +370,7 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     assert all(r["checkpoint"] == "pend" and r["actions_timed"] == "6" for r in rows)
     assert all(float(r["ms_per_action_mean"]) > 0 for r in rows)
     assert [(r["population"], r["iterations"], r["noise_beta"]) for r in rows] == [
-        ("512", "6", "0.0"), ("16", "1", "2.0"), ("64", "2", "0.0")]
+        ("512", "6", "0.0"), ("32", "1", "2.0"), ("64", "2", "0.0")]  # realtime: unguided
     assert rows[0]["fraction_of_paper"] == "1.0000" and rows[0]["torch_version"]
     returns = [[float(x) for x in r["returns"].split(";")] for r in rows]
     assert all(len(r) == 2 for r in returns)
@@ -432,3 +432,46 @@ def test_mppi_pareto_table_puts_each_checkpoint_in_its_column(tmp_path: Path, ca
     assert lines[3].endswith("|  | 40.0 ms, 480.0 (0.96) |")
     with pytest.raises(SystemExit):
         table.main([str(tmp_path / "none.csv")])
+
+
+def test_mppi_pareto_times_the_checkpoints_own_actor_on_the_same_starts(tmp_path: Path) -> None:
+    import csv
+
+    import gymnasium as gym
+    import torch
+
+    from latentwrap import WorldModel, load_checkpoint, save_checkpoint
+    from latentwrap.policy import Actor, Critic
+
+    mppi_pareto = _load("mppi_pareto", "benchmarks")
+    table = _load("mppi_pareto_table", "benchmarks")
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
+    actor = Actor(8, 1, 16)
+    tensors = {f"actor.{k}": v for k, v in actor.state_dict().items()}
+    tensors |= {f"critic.{k}": v for k, v in Critic(8, 1, 16).state_dict().items()}
+    for name, extra in (("ddpg", tensors), ("plain", {})):
+        save_checkpoint(tmp_path / name, model, observation_space=env.observation_space,
+                        action_space=env.action_space, env_id="Pendulum-v1", tensors=extra)
+    # the actor's action is its tanh output rescaled to the env's bounds
+    controller = mppi_pareto.build(load_checkpoint(tmp_path / "ddpg"), "actor")
+    obs, _ = env.reset(seed=3)
+    with torch.no_grad():
+        z = torch.as_tensor(controller.encoder(obs)).unsqueeze(0)
+        expected = 2.0 * actor(z)[0].numpy()  # Pendulum's bounds are [-2, 2]
+    np.testing.assert_allclose(controller.act(obs), expected, atol=1e-5)
+    out = tmp_path / "out"
+    assert mppi_pareto.main([str(tmp_path / "ddpg"), "--episodes", "2", "--max-steps", "4",
+                             "--configs", "actor,paper", "--out", str(out)]) == 0
+    with open(out / "mppi_pareto.csv", newline="") as f:
+        rows = {r["config"]: r for r in csv.DictReader(f)}
+    assert rows["actor"]["actions_timed"] == "8" and rows["actor"]["preset"] == ""
+    assert rows["actor"]["fraction_of_paper"] == (
+        f"{float(rows['actor']['return_mean']) / float(rows['paper']['return_mean']):.4f}")
+    # the table puts the actor first, with no sizes: it plans nothing
+    lines = table.markdown(table.read([out / "mppi_pareto.csv"])).splitlines()
+    assert lines[2].startswith("| actor | - | - | - | - | - | ")
+    # a checkpoint without an actor says so, rather than timing something else
+    with pytest.raises(ValueError, match="'actor' needs a checkpoint with a DDPG actor"):
+        mppi_pareto.build(load_checkpoint(tmp_path / "plain"), "actor")

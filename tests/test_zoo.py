@@ -50,7 +50,8 @@ def test_the_zoo_is_not_empty_and_its_files_are_small() -> None:
     assert {"cartpole-swingup", "reacher-easy"} <= set(NAMES)
     sizes = [(zoo.ZOO_DIR / zoo.entry(n)["file"]).stat().st_size for n in NAMES]
     assert max(sizes) <= 5_000_000
-    assert sum(sizes) <= 50_000_000
+    # every install carries the zoo: about 4 MB a DDPG latent, 2.5 MB a planning one
+    assert sum(sizes) <= 80_000_000
 
 
 @pytest.mark.parametrize("name", NAMES)
