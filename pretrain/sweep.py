@@ -17,12 +17,14 @@ A run that crashes, is killed or is stopped by SIGTERM (preemption) is started a
 pipeline's ``--resume``, up to ``--max-retries`` times, while the others go on; one that fails
 for a reason a retry cannot fix (an unknown env id, a discrete action space, a bad setting, a
 NaN loss) is reported once and not retried. Running the same command again skips the finished
-runs and resumes the others. ``OUT/workers/<task>-seed-<S>.json`` names the host and process id
-of each run's latest attempt. At the end, and with ``--summarize``, ``OUT/summary/`` gets one CSV
-per task (mean, std, min, max and n of the evaluation return across seeds at each evaluation
-step), ``summary.md`` with the same tables, and one learning-curve PNG per task (with
-matplotlib; :mod:`pretrain.sweep_summary`). Ray is imported only here, and only to run a
-sweep; see ``docs/sweeps.md``.
+runs and resumes the others. ``OUT/workers/<task>-seed-<S>.json`` names the host, Ray node and
+process id of each run's latest attempt. Before it trains, each worker reads a marker the sweep
+wrote into ``OUT/workers/``: a worker that cannot see it (``OUT`` not on storage shared with the
+launching machine) stops the sweep with :class:`SharedStorageError`. At the end, and with
+``--summarize``, ``OUT/summary/`` gets one CSV per task (mean, std, min, max and n of the
+evaluation return across seeds at each evaluation step), ``summary.md`` with the same tables,
+and one learning-curve PNG per task (with matplotlib; :mod:`pretrain.sweep_summary`). Ray is
+imported only here, and only to run a sweep; see ``docs/sweeps.md``.
 """
 
 from __future__ import annotations
@@ -35,24 +37,40 @@ import socket
 import struct
 import sys
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from pretrain.sweep_summary import eval_rows as _rows
 from pretrain.sweep_summary import seed_stats, summarize
 
-__all__ = ["Run", "SweepOptions", "is_finished", "main", "parse_args", "run_sweep",
-           "seed_stats", "summarize", "task_dir_name"]
+__all__ = ["Run", "SharedStorageError", "SweepOptions", "is_finished", "main", "parse_args",
+           "run_sweep", "seed_stats", "summarize", "task_dir_name"]
 
 WORKERS_DIR = "workers"
+#: The marker a sweep writes into ``OUT/workers/`` and each worker reads before it trains.
+MARKER_PREFIX = ".sweep-"
+#: Seconds a worker looks for the marker before it reports the directory unshared (a network
+#: file system may show a new file to another node a moment late).
+MARKER_WAIT_S = 3.0
 #: How a run stands, as the progress lines show it.
 STATES = ("pending", "running", "retrying", "done", "failed")
 _NEEDS_RAY = 'python -m pretrain.sweep needs Ray: pip install -e ".[sweep]" (or pip install ray)'
 #: Options of ``python -m pretrain`` the sweep sets itself, per run.
 _OWN = {"--resume": "runs resume by themselves", "--threads": "use --cpus-per-run",
         "--out": "", "--env": "", "--seed": ""}
+
+
+#: What a worker runs: ``train(argv, threads)`` with a run's ``python -m pretrain`` arguments;
+#: returns ``{"status": "done" | "interrupted" | "failed", ...}`` (see :func:`_train`).
+Train = Callable[[list[str], int], dict[str, Any]]
+
+
+class SharedStorageError(RuntimeError):
+    """A worker cannot see the sweep directory the launching machine wrote: the sweep needs it on
+    storage shared by every node."""
 
 
 # ------------------------------------------------------------------------------------ runs
@@ -244,17 +262,59 @@ def _progress(run: Run) -> tuple[int, float | None]:
 
 
 # ------------------------------------------------------------------------------- worker
-def _train(argv: list[str], status_file: str, attempt: int, threads: int) -> dict[str, Any]:
+def _node_id() -> str | None:
+    """The Ray node this process runs on; None outside Ray."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return None
+    return ray.get_runtime_context().get_node_id()
+
+
+def _unshared(marker: Path, driver: str) -> str:
+    """The error of a worker that cannot see ``marker``: the directory, the node, the fix."""
+    node = _node_id()
+    where = f"Ray node {node} on host {socket.gethostname()}" if node else socket.gethostname()
+    return (f"the sweep directory {marker.parent.parent} is not visible from {where}: the marker "
+            f"{marker.name} that the sweep wrote into {marker.parent} on {driver} is not there. "
+            "Runs on that node would write to its own disk while the sweep waits for files that "
+            "never appear. Put --out on storage that every node and the launching machine share "
+            "at the same path (NFS or similar; see docs/sweeps.md)")
+
+
+def _write_marker(workers: Path, driver: str) -> Path:
+    """Writes this sweep's marker into ``workers`` (a new name each sweep, so that neither a copy
+    left on a node's own disk nor a second sweep into the same directory passes for it)."""
+    marker = workers / f"{MARKER_PREFIX}{uuid.uuid4().hex}"
+    marker.write_text(json.dumps({"host": driver, "pid": os.getpid(), "started": time.time()}))
+    return marker
+
+
+def _attempt(train: Train, argv: list[str], status_file: str, marker: str, driver: str,
+             attempt: int, threads: int) -> dict[str, Any]:
+    """One attempt at a run, in a Ray worker: checks that the sweep directory is the launching
+    machine's, records the attempt in ``status_file``, then calls ``train(argv, threads)``.
+
+    Returns ``train``'s outcome, or ``{"status": "unshared", "error": ...}`` (nothing written)
+    when ``marker`` does not appear within :data:`MARKER_WAIT_S` seconds.
+    """
+    deadline = time.monotonic() + MARKER_WAIT_S
+    while not Path(marker).is_file():
+        if time.monotonic() > deadline:
+            return {"status": "unshared", "error": _unshared(Path(marker), driver)}
+        time.sleep(0.1)
+    status = {"pid": os.getpid(), "host": socket.gethostname(), "node": _node_id(),
+              "attempt": attempt, "started": time.time()}
+    Path(status_file).parent.mkdir(parents=True, exist_ok=True)
+    Path(status_file).write_text(json.dumps(status))
+    return train(argv, threads)
+
+
+def _train(argv: list[str], threads: int) -> dict[str, Any]:
     """One run of the pipeline, in a Ray worker; resumes when its directory has a resume state.
 
     Returns ``{"status": "done" | "interrupted" | "failed", ...}``; ``failed`` is for errors a
     retry cannot fix (it carries ``error``), anything else raises and is retried.
     """
-    status = {"pid": os.getpid(), "host": socket.gethostname(), "attempt": attempt,
-              "started": time.time()}
-    Path(status_file).parent.mkdir(parents=True, exist_ok=True)
-    Path(status_file).write_text(json.dumps(status))
-
     import gymnasium as gym
     import torch
 
@@ -293,7 +353,8 @@ def _import_ray() -> Any:
 
 
 def _logs_dir(context: Any, address: str | None) -> str:
-    ray_dir = getattr(context, "address_info", {}).get("session_dir") if context else None
+    ray_dir = (getattr(context, "address_info", {}).get("session_dir") if context is not None
+               else None)
     if ray_dir and not (address or "").startswith("ray://"):
         return str(Path(ray_dir) / "logs")
     return "/tmp/ray/session_latest/logs on each node of the cluster"
@@ -338,15 +399,31 @@ class _Printer:
         self.previous = []
 
 
-def run_sweep(opts: SweepOptions, *, stream: Any = None) -> list[Run]:
+def run_sweep(opts: SweepOptions, *, stream: Any = None, train: Train | None = None
+              ) -> list[Run]:
     """Runs (or resumes) every run of a sweep to its end on Ray, then writes the summary.
 
     Joins the cluster at ``opts.address``, else uses the running Ray instance of this process,
     else starts one with all the machine's cores; a Ray instance it started is shut down at the
-    end. Returns the runs, each ``done`` or ``failed``.
+    end. The workers get ``opts.out`` as an absolute path.
+
+    Args:
+        opts: The sweep (:func:`parse_args`).
+        stream: Where the progress lines go (default stdout).
+        train: What each worker runs instead of the pipeline, ``train(argv, threads)`` returning
+            an outcome like :func:`_train`'s: for tests and for timing the sweep's own overhead
+            (``benchmarks/sweep_overhead.py``). It must be importable or picklable by Ray.
+
+    Returns:
+        The runs, each ``done`` or ``failed``.
+
+    Raises:
+        SharedStorageError: When a worker cannot see the sweep directory; the runs still going
+            are stopped (they save first) before it is raised.
     """
     ray = _import_ray()
     stream = stream or sys.stdout
+    opts = replace(opts, out=opts.out.absolute())  # a worker's working directory is its own
     runs = opts.runs()
     for run in runs:
         if is_finished(run.out, run.steps):
@@ -362,22 +439,28 @@ def run_sweep(opts: SweepOptions, *, stream: Any = None) -> list[Run]:
     print(f"Ray logs (each run's worker output in worker-*.out/.err): "
           f"{_logs_dir(context, opts.address)}", file=stream, flush=True)
 
-    task = ray.remote(_train)
+    task = ray.remote(_attempt)
+    train = train or _train
     workers = opts.out / WORKERS_DIR
+    workers.mkdir(parents=True, exist_ok=True)
+    driver = socket.gethostname()
+    marker = _write_marker(workers, driver)
     pending: dict[Any, Run] = {}
+
+    def status_path(run: Run) -> Path:
+        return workers / f"{task_dir_name(run.env)}-seed-{run.seed}.json"
 
     def submit(run: Run) -> None:
         run.attempts += 1
-        status_file = workers / f"{task_dir_name(run.env)}-seed-{run.seed}.json"
         ref = task.options(num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run,
                            max_retries=0, name=f"pretrain {run.name}").remote(
-            opts.run_argv(run), str(status_file), run.attempts, opts.threads)
+            train, opts.run_argv(run), str(status_path(run)), str(marker), driver,
+            run.attempts, opts.threads)
         pending[ref] = run
 
     def started_attempt(run: Run) -> int:
-        path = workers / f"{task_dir_name(run.env)}-seed-{run.seed}.json"
         try:
-            return int(json.loads(path.read_text())["attempt"])
+            return int(json.loads(status_path(run).read_text())["attempt"])
         except (OSError, ValueError, KeyError):
             return 0
 
@@ -392,15 +475,25 @@ def run_sweep(opts: SweepOptions, *, stream: Any = None) -> list[Run]:
             run.state = "failed"
             printer.note(f"{run.name} failed after {run.attempts} attempts: {error}")
 
+    def stop(reason: str) -> None:
+        for ref in pending:
+            ray.cancel(ref)  # runs the SIGINT handler in the worker: the run saves, then ends
+        ray.wait(list(pending), num_returns=len(pending), timeout=60)
+        printer.note(reason)
+
     printer = _Printer(stream)
-    workers.mkdir(parents=True, exist_ok=True)
     for run in runs:
         if not run.skipped:
-            (workers / f"{task_dir_name(run.env)}-seed-{run.seed}.json").unlink(missing_ok=True)
+            status_path(run).unlink(missing_ok=True)
             submit(run)
+    unshared: str | None = None
+    shown = -math.inf
     try:
-        while pending:
+        while pending and unshared is None:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=opts.poll_s)
+            if ready and len(ready) < len(pending):  # and all the others finished by now
+                rest = [ref for ref in pending if ref != ready[0]]
+                ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
             for ref in ready:
                 run = pending.pop(ref)
                 try:
@@ -412,20 +505,29 @@ def run_sweep(opts: SweepOptions, *, stream: Any = None) -> list[Run]:
                     run.state, run.error = "done", None
                 elif outcome["status"] == "interrupted":  # SIGTERM: preempted
                     failure(run, f"stopped by a signal at env step {outcome['env_step']}")
+                elif outcome["status"] == "unshared":
+                    run.state, run.error = "failed", outcome["error"]
+                    unshared = unshared or outcome["error"]
                 else:
                     run.state, run.error = "failed", outcome["error"]
                     printer.note(f"{run.name} failed, not retried: {run.error}")
+            # the progress lines read every run's files: once per poll, not once per result
+            if time.monotonic() - shown >= opts.poll_s or not pending:
+                for run in pending.values():
+                    if run.state != "running" and started_attempt(run) == run.attempts:
+                        run.state = "running"
+                printer.show([_status_line(run, opts.max_retries) for run in runs])
+                shown = time.monotonic()
+        if unshared is not None:
+            stop("stopping the sweep: a worker cannot see the sweep directory")
             for run in pending.values():
-                if started_attempt(run) == run.attempts:
-                    run.state = "running"
-            printer.show([_status_line(run, opts.max_retries) for run in runs])
+                run.state = "failed"
+            raise SharedStorageError(unshared)
     except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref)  # runs the SIGINT handler in the worker: the run saves, then ends
-        ray.wait(list(pending), num_returns=len(pending), timeout=60)
-        printer.note("interrupted: the same command resumes the unfinished runs")
+        stop("interrupted: the same command resumes the unfinished runs")
         raise
     finally:
+        marker.unlink(missing_ok=True)
         if started:
             ray.shutdown()
     printer.show([_status_line(run, opts.max_retries) for run in runs])
@@ -444,7 +546,8 @@ def _short(exc: BaseException) -> str:
 
 # ------------------------------------------------------------------------------------ CLI
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the sweep CLI; returns the exit code (1 when a run failed, 130 on Ctrl-C)."""
+    """Runs the sweep CLI; returns the exit code (1 when a run failed, 2 when a worker cannot
+    see the sweep directory, 130 on Ctrl-C)."""
     opts = parse_args(argv)
     if isinstance(opts, Path):
         try:
@@ -457,6 +560,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs = run_sweep(opts)
     except KeyboardInterrupt:
         return 130
+    except SharedStorageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     failed = [run for run in runs if run.state == "failed"]
     done = sum(run.state == "done" for run in runs)
     skipped = sum(run.skipped for run in runs)
