@@ -4,7 +4,9 @@ see.
 
 :func:`pretrain.sweep_cluster.local_cluster` (Ray's ``Cluster`` harness) starts a head (no CPUs,
 so that it trains nothing and is never the node removed) and two one-CPU nodes, each a raylet of
-its own, all bound to 127.0.0.1: nothing here listens on or reaches another address.
+its own, all bound to 127.0.0.1: nothing here listens on or reaches another address. Where this
+process may make mount namespaces (root, ``unshare``), a third node runs in one of its own with
+an empty tmpfs over the sweep directory: a node whose disk is not the launching machine's.
 """
 
 from __future__ import annotations
@@ -12,6 +14,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import shutil
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -98,11 +104,10 @@ def test_runs_land_on_both_nodes_and_a_removed_node_loses_no_run(
     victim_name, victim = next(iter(records.items()))
     run_dir = tmp_path / victim_name
 
-    def resumable() -> bool:
-        return (run_dir / RESUME_FILE).is_file() and bool(
-            (run_dir / "eval.csv").is_file() and eval_rows(run_dir))
+    def two_evaluations() -> bool:  # the first one's row has its resume state by then
+        return (run_dir / "eval.csv").is_file() and len(eval_rows(run_dir)) >= 2
 
-    wait_for(resumable, 120, f"{victim_name} wrote an evaluation and a resume state")
+    wait_for(two_evaluations, 120, f"{victim_name} wrote two evaluations")
     seen = eval_rows(run_dir)
     lost = next(node for node in nodes if node.node_id == victim["node"])
     cl.remove_node(lost)
@@ -129,7 +134,7 @@ def test_runs_land_on_both_nodes_and_a_removed_node_loses_no_run(
         assert episodes == list(range(200, steps + 1, 200)), run.name
     # Resumed from its checkpoint, not started over: the rows before the loss are the same rows,
     # wall times included (the newest may have been written after its state).
-    assert eval_rows(run_dir)[:len(seen) - 1] == seen[:-1] and len(seen) >= 1
+    assert len(seen) >= 2 and eval_rows(run_dir)[:len(seen) - 1] == seen[:-1]
     with open(tmp_path / "summary" / "Pendulum-v1.csv", newline="") as f:
         summary = list(csv.DictReader(f))
     assert [(r["env_step"], r["n"]) for r in summary] == [
@@ -161,3 +166,62 @@ def test_a_sweep_directory_the_workers_cannot_see_stops_the_sweep_naming_it(
     assert elapsed < 60  # stops at the first worker's report, not after waiting for files
     assert not (out / "Pendulum-v1").exists()  # no worker wrote a run, or a record of one
     assert not list((out / WORKERS_DIR).glob("*.json"))
+
+
+# A node of the cluster in a mount namespace of its own, an empty tmpfs over HIDDEN: its workers
+# see HIDDEN as a node without shared storage sees the sweep directory. It prints its node id,
+# then runs until its stdin closes. Ray's settings come in the environment (local_cluster's).
+BLIND_NODE = """
+import sys
+from ray._private.node import Node
+from ray._private.parameter import RayParams
+
+params = RayParams(gcs_address=sys.argv[1], node_ip_address="127.0.0.1", num_cpus=1,
+                   object_store_memory=150 * 1024 * 1024, min_worker_port=0, max_worker_port=0,
+                   include_log_monitor=False, node_manager_port=0)
+params.dashboard_agent_listen_port = None
+node = Node(params, head=False, shutdown_at_exit=False, spawn_reaper=False)
+print(node.node_id, flush=True)
+sys.stdin.read()
+node.kill_all_processes(check_alive=False, allow_graceful=True, wait=True)
+"""
+
+
+def can_unshare_mounts() -> bool:
+    if sys.platform != "linux" or os.geteuid() != 0 or shutil.which("unshare") is None:
+        return False
+    return subprocess.run(["unshare", "-m", "true"], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not can_unshare_mounts(), reason="needs root and unshare -m (Linux)")
+def test_a_node_whose_disk_is_not_the_launching_machines_stops_the_sweep(
+        cluster: tuple[Any, list[Any]], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # The module's last test: it removes the cluster's other nodes.
+    cl, nodes = cluster
+    out = tmp_path / "sweep"
+    # sh -c SCRIPT HIDDEN CODE ADDRESS: $0 is HIDDEN, $1 the node's code, $2 the address
+    script = 'mount -t tmpfs latentwrap-test "$0" && exec "$PYTHON" -c "$1" "$2"'
+    blind = subprocess.Popen(
+        ["unshare", "-m", "--propagation", "private", "sh", "-c", script, str(tmp_path),
+         BLIND_NODE, cl.address], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHON": sys.executable, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        blind_id = blind.stdout.readline().strip()
+        assert blind_id, "the node in its own mount namespace did not start"
+        for node in [n for n in nodes if n in cl.worker_nodes]:
+            cl.remove_node(node)  # the blind node alone has CPUs: the runs go there
+        code = main(["--env", "Pendulum-v1", "--seed", "1", "--steps", "200",
+                     "--out", str(out), "--address", cl.address, *TINY])
+    finally:
+        blind.stdin.close()
+        try:
+            blind.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            blind.kill()
+            raise
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert (f"error: the sweep directory {out} is not visible from Ray node {blind_id} "
+            in err), err
+    assert "Put --out on storage that every node and the launching machine share" in err
+    assert not (out / "Pendulum-v1").exists() and not list((out / WORKERS_DIR).glob("*"))
