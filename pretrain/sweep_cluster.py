@@ -15,6 +15,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 from collections.abc import Iterator
 from typing import Any
@@ -49,15 +50,20 @@ def local_cluster(nodes: int = 2, cpus_per_node: int = 1
     import ray._private.ray_constants as ray_constants
     from ray.cluster_utils import Cluster
 
-    env = {ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR: "0",
+    flag_var = getattr(ray_constants, "ENABLE_RAY_CLUSTERS_ENV_VAR",
+                       "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")
+    env = {flag_var: "0",
            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     saved_env = {key: os.environ.get(key) for key in env}
-    saved_flag = ray_constants.ENABLE_RAY_CLUSTER
+    saved_flag = getattr(ray_constants, "ENABLE_RAY_CLUSTER", True)
     os.environ.update(env)
     ray_constants.ENABLE_RAY_CLUSTER = False
     cluster = None
     try:
-        cluster = Cluster(initialize_head=True, enable_token_auth=False, head_node_args={
+        # only newer Ray has enable_token_auth; older ones start without token authentication
+        auth = ({"enable_token_auth": False}
+                if "enable_token_auth" in inspect.signature(Cluster).parameters else {})
+        cluster = Cluster(initialize_head=True, **auth, head_node_args={
             "num_cpus": 0, "node_ip_address": LOOPBACK, "include_dashboard": False})
         workers = [cluster.add_node(num_cpus=cpus_per_node, node_ip_address=LOOPBACK)
                    for _ in range(nodes)]
