@@ -14,8 +14,9 @@ from typing import Any
 
 from latentwrap._version import __version__ as __version__
 from latentwrap.actions import ActionRepeat
-from latentwrap.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.envs import make_env, make_env_from_checkpoint
+from latentwrap.errors import CheckpointError, UnknownLatentError
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.mppi import MPPIController
 from latentwrap.observation import ObservationSpec, ScalarEntriesAsVectors
@@ -48,6 +49,7 @@ __all__ = [
     "ActionRepeat",
     "Checkpoint",
     "CheckpointError",
+    "UnknownLatentError",
     "LatentObservationVectorWrapper",
     "LatentObservationWrapper",
     "MPPIController",

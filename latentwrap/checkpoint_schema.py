@@ -41,6 +41,7 @@ import torch
 from latentwrap._version import __version__
 from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
+from latentwrap.validation import FLOAT32_MAX
 
 __all__ = ["FORMAT_VERSION", "STORAGE_DTYPES", "check_digest", "check_header", "check_values",
            "digest", "policy_shapes", "validate_config"]
@@ -53,7 +54,6 @@ REQUIRED = ("format", "format_version", "library_version", "model", "observation
 """Top-level fields every checkpoint has (``storage_dtype`` and ``sha256`` are optional)."""
 MAX_SIZE = 2**31 - 1
 """The largest size (width, dimension, count) a config may give."""
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 _STORED = {"float32": "F32", "bfloat16": "BF16"}
 _FLOAT_CODES = ("F64", "F32", "F16", "BF16", "F8_E4M3", "F8_E5M2")
 _FIELDS = {

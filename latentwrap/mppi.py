@@ -35,12 +35,7 @@ from latentwrap.actions import recorded_action_bounds
 from latentwrap.checkpoint import Checkpoint, load_checkpoint
 from latentwrap.encoder import LatentEncoder
 from latentwrap.guidance import PolicyGuidance
-from latentwrap.planner_settings import (
-    check_compute,
-    check_memory,
-    check_settings,
-    preset_settings,
-)
+from latentwrap.planner_settings import check_memory, check_settings, preset_settings
 from latentwrap.rollout import BufferedRollout, discounted_returns
 from latentwrap.sampling import ActionSampler, EliteMemory
 from latentwrap.sampling import refit as _refit
@@ -224,7 +219,6 @@ class MPPIController:
         self._sampler = ActionSampler(self.noise_beta, self.generator)
         self._memory = EliteMemory(round(self.keep_elites * self.elites))
         self._allocate(1)  # refuses sizes that cannot fit before anything of their size exists
-        check_compute(self.population + self.num_policy_samples, self.horizon, self.iterations)
         self._discounts = [self.gamma**t for t in range(self.horizon + 1)]
 
     @classmethod

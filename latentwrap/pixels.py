@@ -29,8 +29,13 @@ import numpy as np
 from gymnasium.core import ActType, ObsType
 
 from latentwrap.actions import ActionRepeat
-from latentwrap.extras import require_dmc
-from latentwrap.rendering import gl_backend, prepare_rendering, register_dm_control
+from latentwrap.extras import DMC_PREFIX, require_dmc
+from latentwrap.rendering import (
+    NO_RENDERER,
+    gl_backend,
+    prepare_rendering,
+    register_dm_control,
+)
 from latentwrap.validation import check_int
 
 __all__ = [
@@ -40,7 +45,6 @@ __all__ = [
     "resize_frame",
 ]
 
-_NO_RENDERER = ("off", "disable", "disabled", "false", "0")  # dm_control's and MuJoCo's names
 _POSITIVE = "an int >= 1"
 
 
@@ -279,10 +283,10 @@ def make_pixel_env(
 
     require_dmc(env_id)  # names the dmc extra before the GL probe (which needs dm_control)
     prepare_rendering()
-    if env_id.startswith("dm_control/"):
+    if env_id.startswith(DMC_PREFIX):
         register_dm_control(env_id)
         backend = gl_backend()
-        if backend is None or backend.lower() in _NO_RENDERER:
+        if backend is None or backend.lower() in NO_RENDERER:
             raise RuntimeError(
                 f"dm_control rendering is disabled (MUJOCO_GL={backend!r}), so pixel "
                 "observations are unavailable; install EGL (apt-get install libegl1 "

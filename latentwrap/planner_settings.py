@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from latentwrap.validation import check_bool, check_float, check_int
+from latentwrap.validation import FLOAT32_MAX, check_bool, check_float, check_int
 
 __all__ = ["DEFAULTS", "MAX_MODEL_STEPS", "PRESETS", "UNGUIDED_PRESETS", "check_compute",
            "check_memory", "check_settings",
@@ -98,7 +98,6 @@ def preset_settings(preset: str, overrides: dict[str, Any], *, policy_stored: bo
     return settings
 
 
-_FLOAT32_MAX = float(torch.finfo(torch.float32).max)
 #: The largest noise exponent: beyond it a sampled sequence is close to a constant.
 MAX_NOISE_BETA = 4.0
 
@@ -107,8 +106,8 @@ def _check_range(name: str, value: Any, low: float, high: float, *, low_open: bo
                  high_open: bool = False, why: str = "") -> float:
     """``value`` as a finite float in the interval, whose float32 value is finite too."""
     value = check_float(name, value)
-    if abs(value) > _FLOAT32_MAX:
-        raise ValueError(f"{name} must be at most {_FLOAT32_MAX} (float32's largest), got {value}")
+    if abs(value) > FLOAT32_MAX:
+        raise ValueError(f"{name} must be at most {FLOAT32_MAX} (float32's largest), got {value}")
     below = value <= low if low_open else value < low
     above = value >= high if high_open else value > high
     if below or above:
@@ -128,11 +127,13 @@ def check_settings(**values: Any) -> dict[str, Any]:
     Raises:
         TypeError: For a setting of the wrong type (a float for an int, an int for a flag...).
         ValueError: For a setting out of its range, non-finite, or finite but overflowing
-            float32 where the planner computes with it.
+            float32 where the planner computes with it; for sizes whose plan would take more
+            than :data:`MAX_MODEL_STEPS` model steps (:func:`check_compute`).
     """
     out: dict[str, Any] = {}
     for name in ("horizon", "population", "elites", "iterations"):
         out[name] = check_int(name, values[name], minimum=1)
+    check_compute(out["population"], out["horizon"], out["iterations"])
     if out["elites"] > out["population"]:
         raise ValueError(
             f"elites must be <= population, got elites={out['elites']} > "
@@ -235,8 +236,8 @@ MAX_MODEL_STEPS = 10**8
 
 def check_compute(rows: int, horizon: int, iterations: int) -> None:
     """Raises ``ValueError`` when one plan would take more than :data:`MAX_MODEL_STEPS` model
-    steps (``rows`` sequences x ``horizon`` x ``iterations``), naming the largest factor: such a
-    plan never returns in any useful time.
+    steps (``rows`` sampled sequences x ``horizon`` x ``iterations``; policy samples add at most
+    as many again), naming the largest factor: such a plan never returns in any useful time.
 
     Example:
         >>> check_compute(512, 12, 10**9)  # doctest: +ELLIPSIS

@@ -27,8 +27,11 @@ import subprocess
 import sys
 import warnings
 
+from latentwrap.extras import DMC_PREFIX
+
 __all__ = [
     "GL_BACKENDS",
+    "NO_RENDERER",
     "gl_backend",
     "preload_torch_compiler",
     "prepare_rendering",
@@ -39,7 +42,8 @@ __all__ = [
 GL_BACKENDS = ("egl", "osmesa")
 """Backends :func:`select_gl_backend` tries, in order (headless only: no GLFW window)."""
 
-_NO_RENDERER = ("off", "disable", "disabled", "false", "0")  # dm_control's and MuJoCo's names
+NO_RENDERER = ("off", "disable", "disabled", "false", "0")
+"""``MUJOCO_GL`` values that turn rendering off, by dm_control's and MuJoCo's names."""
 _PROBE_TIMEOUT_S = 60.0
 # Creates one GL context the way dm_control does, then prints the backend it loaded.
 _PROBE = (
@@ -197,6 +201,6 @@ def register_dm_control(env_id: str) -> None:
     ``import shimmy`` imports dm_control, which fixes its GL backend from ``MUJOCO_GL`` and, with
     EGL, loads Mesa right away: the backend is chosen and torch's compiler stack imported first.
     """
-    if env_id.startswith("dm_control/"):
+    if env_id.startswith(DMC_PREFIX):
         prepare_rendering()
         import shimmy  # noqa: F401  (registers the dm_control/ namespace)

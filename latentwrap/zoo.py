@@ -33,7 +33,7 @@ Example:
     >>> zoo.resolve_name("cartpole-swingp")
     Traceback (most recent call last):
     ...
-    latentwrap.zoo.UnknownLatentError: no checkpoint at cartpole-swingp, and it is not a zoo ...
+    latentwrap.errors.UnknownLatentError: no checkpoint at cartpole-swingp, and it is not a zoo ...
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from latentwrap.errors import CheckpointError
+from latentwrap.errors import CheckpointError, UnknownLatentError
 
 __all__ = ["KINDS", "UnknownLatentError", "ZOO_DIR", "entry", "kind", "names", "path",
            "resolve_name", "table"]
@@ -61,10 +61,6 @@ _REINSTALL = ("reinstall latentwrap to restore it (pip install --force-reinstall
 
 #: What each kind of latent is for, as the table's ``kind`` column says it.
 KINDS = {"ddpg": "features + actor (DDPG)", "dynamics": "planning only (MPPI)"}
-
-
-class UnknownLatentError(FileNotFoundError):
-    """A checkpoint argument that is neither an existing path nor a zoo name."""
 
 
 @cache

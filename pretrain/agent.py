@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from latentwrap.errors import NonFiniteLossError
 from latentwrap.model import WorldModel, consistency_loss
 from latentwrap.policy import Actor, Critic
 from pretrain.compiled import CompiledLosses
@@ -43,19 +44,6 @@ __all__ = ["Actor", "Critic", "Agent", "Metrics", "NonFiniteLossError", "linear_
 
 #: An update's metrics: floats, or 0-dim tensors still on the device (``lazy=True``).
 Metrics = dict[str, Any]
-
-
-class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN or inf; the message names the loss.
-
-    Args:
-        message: What became non-finite.
-        env_step: The env step of the update whose loss it was, where the raiser knows it.
-    """
-
-    def __init__(self, message: str, env_step: int | None = None) -> None:
-        super().__init__(message)
-        self.env_step = env_step
 
 
 def linear_schedule(init: float, final: float, duration: int, step: int) -> float:

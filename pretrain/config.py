@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from latentwrap.extras import DMC_PREFIX
+
 __all__ = ["Config", "PRESETS", "task_name", "default_preset"]
 
 #: Run length, policy std schedule ``(init, final, duration in env steps)`` and latent size by
@@ -49,10 +51,9 @@ DYNAMICS_ACTION_REPEAT = {
 
 def task_name(env_id: str) -> str | None:
     """``"dm_control/cartpole-swingup-v0"`` -> ``"cartpole-swingup"``; ``None`` for non-DMC ids."""
-    if not env_id.startswith("dm_control/"):
+    if not env_id.startswith(DMC_PREFIX):
         return None
-    name = env_id[len("dm_control/"):]
-    return name.rsplit("-v", 1)[0]
+    return env_id.removeprefix(DMC_PREFIX).rsplit("-v", 1)[0]
 
 
 def default_preset(env_id: str) -> str:

@@ -23,6 +23,8 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from latentwrap.errors import ResumeStateError
+
 __all__ = ["ResumeStateError", "check_state", "save_state", "load_state",
            "optimizer_to_tensors", "optimizer_from_tensors"]
 
@@ -30,10 +32,6 @@ __all__ = ["ResumeStateError", "check_state", "save_state", "load_state",
 _META_KEYS = ("config", "optimizers", "counters", "np_random")
 _COUNTERS = ("env_step", "agent_step", "episode")
 _TENSORS = ("rng.generator", "rng.torch")
-
-
-class ResumeStateError(ValueError):
-    """A resume state that cannot be read (damaged, truncated, or not one at all)."""
 
 
 def save_state(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict) -> None:

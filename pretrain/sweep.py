@@ -43,6 +43,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from latentwrap.errors import SharedStorageError
+from latentwrap.extras import DMC_PREFIX
 from pretrain.sweep_summary import eval_rows as _rows
 from pretrain.sweep_summary import seed_stats, summarize
 from pretrain.sweep_worker import Train, _attempt, _train
@@ -61,11 +63,6 @@ _OWN = {"--resume": "runs resume by themselves", "--threads": "use --cpus-per-ru
         "--out": "", "--env": "", "--seed": ""}
 
 
-class SharedStorageError(RuntimeError):
-    """A worker cannot see the sweep directory the launching machine wrote: the sweep needs it on
-    storage shared by every node."""
-
-
 # ------------------------------------------------------------------------------------ runs
 def task_dir_name(env_id: str) -> str:
     """The directory of a task's runs: the id without ``dm_control/`` and ``-v0``.
@@ -74,8 +71,7 @@ def task_dir_name(env_id: str) -> str:
         >>> task_dir_name("dm_control/cartpole-swingup-v0"), task_dir_name("Pendulum-v1")
         ('cartpole-swingup', 'Pendulum-v1')
     """
-    name = env_id.removeprefix("dm_control/").removesuffix("-v0")
-    return name.replace("/", "-")
+    return env_id.removeprefix(DMC_PREFIX).removesuffix("-v0").replace("/", "-")
 
 
 @dataclass

@@ -263,12 +263,16 @@ def test_deterministic_must_be_a_bool(pendulum_ckpt) -> None:
 # Memory.
 
 
-def test_sizes_that_cannot_fit_are_refused_with_the_estimate_and_the_limit(pendulum_ckpt) -> None:
-    with pytest.raises(ValueError, match=(r"planning 1 env\(s\) x 10000000000 sequences "
-                                          r"\(population 10000000000\) x horizon 12 through a "
+def test_sizes_that_cannot_fit_are_refused_with_the_estimate_and_the_limit(
+        pendulum_ckpt, monkeypatch) -> None:
+    # sizes within the compute limit whose state exceeds the memory there is (1 MiB here)
+    monkeypatch.setattr(planner_settings, "memory_limit",
+                        lambda device: (2**20, "this machine has"))
+    with pytest.raises(ValueError, match=(r"planning 1 env\(s\) x 100000 sequences "
+                                          r"\(population 100000\) x horizon 12 through a "
                                           r"latent of 8 needs about [0-9.]+ GiB, more than the "
                                           r"[0-9.]+ GiB this machine has.*lower population")):
-        MPPIController(pendulum_ckpt, population=10**10, elites=4)
+        MPPIController(pendulum_ckpt, population=10**5, elites=4, iterations=1)
 
 
 def test_a_batch_too_large_for_the_limit_is_refused_before_planning(pendulum_ckpt,
@@ -303,11 +307,10 @@ def test_a_nan_observation_is_refused_with_a_fix_the_planner_has() -> None:
 
 
 def test_sizes_whose_plan_never_returns_are_refused_up_front(pendulum_ckpt) -> None:
-    # a horizon that cannot fit is refused by the memory estimate, before any allocation (it
-    # was a bare MemoryError); sizes that fit but take forever by their cost (act used to hang)
-    with pytest.raises(ValueError, match=r"x horizon 1000000000000 .* needs about .* GiB"):
-        MPPIController(pendulum_ckpt, horizon=10**12)
-    for sizes, named in (({"iterations": 10**9}, "iterations=1000000000"),
+    # before anything of their size is allocated (a horizon of 10**12 was a bare MemoryError,
+    # 10**9 iterations an act that never returned), by their cost, naming the largest factor
+    for sizes, named in (({"horizon": 10**12}, "horizon=1000000000000"),
+                         ({"iterations": 10**9}, "iterations=1000000000"),
                          ({"horizon": 5000, "population": 10, "elites": 4, "iterations": 3000},
                           "horizon=5000")):
         with pytest.raises(ValueError, match=rf"{named} makes every plan .* model steps .* "

@@ -184,6 +184,8 @@ def _env() -> dict[str, str]:
 
 
 def _cards_module():
+    if str(ROOT / "benchmarks") not in sys.path:  # the scripts import each other by name
+        sys.path.insert(0, str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location("zoo_cards", ROOT / "benchmarks" / "zoo_cards.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
