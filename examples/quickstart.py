@@ -9,6 +9,10 @@
 2. Pretrains a small TCRL model on ``Pendulum-v1`` (the same machinery as ``python -m pretrain``),
    prints its evaluation returns beside random actions', and wraps the env with the new
    checkpoint.
+
+Where the checkpoint's env is a DeepMind Control Suite task and the ``dmc`` extra is not
+installed, step 1 is left out with one line that gives the command installing the extra on this
+Python; step 2 needs no DMC and runs all the same.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
+from latentwrap.extras import dmc_install_command, missing_dmc
 from latentwrap.policy import load_policy
 from pretrain.config import Config
 from pretrain.trainer import Trainer
@@ -44,9 +49,24 @@ def episode_return(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], seed: 
     return total
 
 
-def use_shipped_checkpoint(path: str, episodes: int) -> None:
-    """Wraps the checkpoint's env and compares its DDPG actor with random actions."""
+def use_shipped_checkpoint(path: str, episodes: int) -> bool:
+    """Wraps the checkpoint's env and compares its DDPG actor with random actions.
+
+    Args:
+        path: A checkpoint's file or directory, or a zoo name.
+        episodes: Episodes for the actor and for random actions, from the same starts.
+
+    Returns:
+        Whether it ran: False, after one line that says how to install what is missing, where
+        the checkpoint's env is a DeepMind Control Suite task and the ``dmc`` extra is absent.
+    """
     ckpt = load_checkpoint(path)
+    env_id = ckpt.config["env"]["id"]
+    missing = missing_dmc(env_id)
+    if missing:
+        print(f"checkpoint {path}: {env_id} needs the dmc extra ({' and '.join(missing)} not "
+              f"installed), skipped; install it with: {dmc_install_command()}")
+        return False
     env = LatentObservationWrapper(make_env_from_checkpoint(ckpt), ckpt)
     print(f"checkpoint {path}: {ckpt.config['env']['id']}, "
           f"{ckpt.config['training'].get('env_steps')} env steps, "
@@ -70,6 +90,7 @@ def use_shipped_checkpoint(path: str, episodes: int) -> None:
     random_returns = [episode_return(env, lambda _: env.action_space.sample(), s) for s in seeds]
     print(f"  DDPG actor on latents, {episodes} episode(s): return "
           f"{np.mean(actor_returns):.1f}   random actions: {np.mean(random_returns):.1f}")
+    return True
 
 
 def pretrain_small(out: Path, steps: int, threads: int, quick: bool) -> None:

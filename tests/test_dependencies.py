@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -112,9 +113,11 @@ def _run_without_dmc(code: str) -> subprocess.CompletedProcess:
 def test_the_core_library_works_without_the_dmc_extra(tmp_path: Path) -> None:
     done = _run_without_dmc(f"""
         import os
+        import re
         import numpy as np
         import pytest
         from latentwrap import *
+        from latentwrap.extras import dmc_install_command
         from latentwrap import LatentObservationWrapper, WorldModel, make_env
         from latentwrap.pixels import make_pixel_env
         from pretrain.config import Config
@@ -128,7 +131,7 @@ def test_the_core_library_works_without_the_dmc_extra(tmp_path: Path) -> None:
         for build in (lambda: make_env(dmc), lambda: make_env(dmc, pixels={{"size": 16}}),
                       lambda: make_pixel_env(dmc, size=16),
                       lambda: Trainer(Config(env=dmc, out={str(tmp_path)!r}), progress=False)):
-            with pytest.raises(ModuleNotFoundError, match=r"pip install 'latentwrap\\[dmc\\]'"):
+            with pytest.raises(ModuleNotFoundError, match=re.escape(dmc_install_command())):
                 build()
         assert "MUJOCO_GL" not in os.environ  # no GL probe ran: it needs dm_control
         assert all(sys.modules[m] is None for m in {DMC_MODULES!r})  # nothing replaced them
@@ -177,3 +180,57 @@ def test_without_the_dmc_extra_a_dmc_test_is_skipped_and_other_failures_stay(
     summary = done.stdout.strip().splitlines()[-1]
     assert "2 failed" in summary and "2 skipped" in summary, done.stdout[-3000:]
     assert done.stdout.count("needs the dmc extra") == 2, done.stdout[-3000:]
+
+
+def test_the_dmc_requirements_are_the_extras() -> None:
+    # the install command for Python 3.13 names the packages itself: they must not drift
+    from latentwrap.extras import DMC_REQUIREMENTS
+
+    assert list(DMC_REQUIREMENTS) == _project()["optional-dependencies"]["dmc"]
+
+
+def test_the_dmc_overrides_file_ships_with_the_package() -> None:
+    from latentwrap.extras import DMC_OVERRIDES
+
+    assert DMC_OVERRIDES.is_file() and DMC_OVERRIDES.parent == ROOT / "latentwrap"
+    tomllib = pytest.importorskip("tomllib")
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert DMC_OVERRIDES.name in setuptools["package-data"]["latentwrap"]
+
+
+def _override_lines() -> list[str]:
+    from latentwrap.extras import DMC_OVERRIDES
+
+    lines = (line.strip() for line in DMC_OVERRIDES.read_text().splitlines())
+    return [line for line in lines if line and not line.startswith("#")]
+
+
+@pytest.mark.parametrize("version, kept", [("3.10", True), ("3.12", True), ("3.13", False),
+                                           ("3.14", False)])
+def test_the_dmc_overrides_drop_labmaze_from_python_3_13_on_only(version: str,
+                                                                  kept: bool) -> None:
+    # uv replaces every requirement on labmaze with this line: under its marker, below 3.13 the
+    # requirement stays as dm-control declares it, from 3.13 on it is gone; nothing else changes
+    requirements = pytest.importorskip("packaging.requirements")
+    (line,) = _override_lines()
+    override = requirements.Requirement(line)
+    assert override.name == "labmaze" and not override.specifier
+    assert override.marker.evaluate({"python_version": version}) is kept
+
+
+def test_the_dmc_install_command_fits_the_python() -> None:
+    from latentwrap.extras import (
+        DMC_INSTALL,
+        DMC_OVERRIDES,
+        DMC_REQUIREMENTS,
+        dmc_install_command,
+    )
+
+    assert dmc_install_command((3, 10)) == dmc_install_command((3, 12)) == DMC_INSTALL
+    for version in ((3, 13), (3, 14)):
+        words = shlex.split(dmc_install_command(version))
+        first, second = words[:words.index("&&")], words[words.index("&&") + 1:]
+        assert first == ["python", "-m", "pip", "install", "uv"]
+        assert second[:5] == ["python", "-m", "uv", "pip", "install"]
+        assert second[5:] == [*DMC_REQUIREMENTS, "--override", str(DMC_OVERRIDES)]
+    assert dmc_install_command() == dmc_install_command(sys.version_info[:2])

@@ -57,6 +57,34 @@ def test_quickstart_reruns_into_its_own_output_and_refuses_another_directory(tmp
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
+def test_quickstart_without_the_dmc_extra_says_how_to_install_it_and_still_pretrains(
+        tmp_path) -> None:
+    # dm_control, shimmy and MuJoCo cannot import (as where the dmc extra is absent): the
+    # shipped DMC checkpoint is left out with one line naming this Python's install command,
+    # and the Pendulum pretraining, which needs no DMC, runs to the end
+    from latentwrap.extras import dmc_install_command
+
+    script, out = ROOT / "examples" / "quickstart.py", tmp_path / "ckpt"
+    code = "\n".join([
+        "import runpy, sys",
+        *(f"sys.modules[{m!r}] = None" for m in ("dm_control", "shimmy", "mujoco")),
+        f"sys.argv = [{str(script)!r}, '--quick', '--out', {str(out)!r}]",
+        f"runpy.run_path({str(script)!r}, run_name='__main__')",
+    ])
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"} | {"OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=180, env=env, check=False)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    notes = [line for line in done.stdout.splitlines() if "dmc extra" in line]
+    assert notes == [f"checkpoint cartpole-swingup: dm_control/cartpole-swingup-v0 needs the dmc "
+                     f"extra (dm-control and shimmy not installed), skipped; install it with: "
+                     f"{dmc_install_command()}"], done.stdout
+    assert "DDPG actor" not in done.stdout
+    assert "pretrained 600 env steps" in done.stdout
+    assert (out / "latentwrap.safetensors").is_file()
+    assert done.stdout.rstrip().endswith("observation space: Box(-inf, inf, (50,), float32)")
+
+
 def test_sb3_on_latents(tmp_path) -> None:
     out = run_example("sb3_on_latents.py", "--out", str(tmp_path / "ckpt"))
     assert "pretrained 2000 env steps" in out
