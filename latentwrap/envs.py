@@ -38,7 +38,8 @@ def make_env(
     """Builds ``env_id`` with the observation handling and action repeat latentwrap trains with.
 
     ``dm_control/<domain>-<task>-v0`` ids are registered through shimmy on demand; they need
-    the ``dmc`` extra (``pip install 'latentwrap[dmc]'``).
+    the ``dmc`` extra (``pip install 'latentwrap[dmc]'``; on Python 3.13 the uv command that
+    :func:`latentwrap.extras.dmc_install_command` gives).
 
     Args:
         env_id: Any registered Gymnasium id with a Box action space.

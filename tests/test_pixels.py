@@ -23,6 +23,7 @@ from latentwrap import LatentObservationWrapper, WorldModel, make_env_from_check
 from latentwrap import rendering as pixels_module
 from latentwrap.checkpoint import save_checkpoint
 from latentwrap.envs import make_env
+from latentwrap.extras import dmc_install_command
 from latentwrap.pixels import FrameStack, PixelObservation, make_pixel_env, resize_frame
 from latentwrap.rendering import select_gl_backend
 from pretrain.buffer import ReplayBuffer
@@ -340,7 +341,7 @@ def test_select_gl_backend_keeps_the_users_choice(
 
 @pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None, reason="needs libosmesa6")
 @pytest.mark.skipif(importlib.util.find_spec("dm_control") is None,
-                    reason="needs the dmc extra (pip install 'latentwrap[dmc]'): dm_control probes")
+                    reason=f"needs the dmc extra ({dmc_install_command()}): dm_control probes")
 def test_real_fallback_to_osmesa_when_egl_is_broken() -> None:
     # Without a vendor library, libglvnd's EGL cannot initialise; OSMesa still renders.
     # (dm_control's EGL renderer, imported by this process, set PYOPENGL_PLATFORM=egl.)

@@ -117,7 +117,13 @@ def test_command_in_docs_names_an_existing_script(doc: str, command: str) -> Non
     match = COMMAND.fullmatch(command)
     assert match is not None
     if match.group("module"):
-        assert _module_exists(match.group("module")), f"{doc}: `{command}`: no such module"
+        module = match.group("module")
+        # a tool that the doc's own command installs first (`python -m pip install uv && python
+        # -m uv ...`, README's Python 3.13 line) is there when its command runs
+        name = re.escape(module)
+        installs_it = re.search(rf"pip install {name} && python -m {name}\b",
+                                (ROOT / doc).read_text())
+        assert _module_exists(module) or installs_it, f"{doc}: `{command}`: no such module"
     else:
         assert (ROOT / match.group("script")).is_file(), f"{doc}: `{command}`: no such file"
 
