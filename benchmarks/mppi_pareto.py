@@ -101,6 +101,10 @@ for _name, _sizes in {"p32x4x2-beta2-keep": {"population": 32, "elites": 4},
                       "p48x6x1-beta2": {"population": 48, "elites": 6, "iterations": 1,
                                         "keep_elites": 0.0},
                       "h8-p48x6x2-beta2-keep": {"horizon": 8, "population": 48, "elites": 6},
+                      "p24x4x2-beta2-keep": {"population": 24, "elites": 4},
+                      "p16x4x2-beta2-keep": {"population": 16, "elites": 4},
+                      "h10-p24x4x2-beta2-keep": {"horizon": 10, "population": 24, "elites": 4},
+                      "p16x4x3-beta2-keep": {"population": 16, "elites": 4, "iterations": 3},
                       }.items():  # unguided
     CONFIGS[_name] = sized(policy_guidance=False, **_sizes)
 for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
