@@ -43,21 +43,23 @@ CARDS = ROOT / "docs" / "zoo"
 AUTHORS = ROOT / "results" / "authors" / "tcrl.csv"
 STORAGE = """## Storage
 
-Each latent is one model-only checkpoint (`latentwrap/latents/<name>.safetensors`): the world
-model (encoder, momentum encoder, dynamics, reward) and the DDPG actor and critic that policy
-guidance uses; no optimiser state and no replay buffer. Tensors are stored in bf16, about 4 MB a
-file instead of 8 MB; `load_checkpoint` gives them back as float32 with exactly the stored values.
-`latentwrap/latents/index.json` records each file's SHA-256: a missing or damaged file raises
-`CheckpointError` naming the file and how to reinstall. The actors act the same from either
-storage: on the same 5 seeded starts, `python experiments/checkpoint_precision.py FP32_DIR
-BF16_DIR --episodes 5 --threads 1` gave mean returns 767.1 (float32) and 767.0 (bf16) on
-a cartpole-swingup checkpoint at 65k env steps, and 800.2 and 798.0 on a reacher-easy one at 38k
-(`results/precision/checkpoint-bf16-*.txt`, with machine and revision).
+Each latent is one model-only checkpoint (`latentwrap/latents/<name>.safetensors`): the world model
+(encoder, momentum encoder, dynamics, reward) and, in a DDPG latent, the actor and critic that
+policy guidance uses; no optimiser state and no replay buffer. Tensors are stored in bf16, about 4
+MB a DDPG latent instead of 8 MB, 2.4 MB a planning one; `load_checkpoint` gives them back as
+float32 with exactly the stored values. `latentwrap/latents/index.json` records each file's SHA-256:
+a missing or damaged file raises `CheckpointError` naming the file and how to reinstall. The actors
+act the same from either storage: on the same 5 seeded starts, `python
+experiments/checkpoint_precision.py FP32_DIR BF16_DIR --episodes 5 --threads 1` gave mean returns
+767.1 (float32) and 767.0 (bf16) on a cartpole-swingup checkpoint at 65k env steps, and 800.2 and
+798.0 on a reacher-easy one at 38k (`results/precision/checkpoint-bf16-*.txt`, with machine and
+revision).
 
 A run becomes a zoo latent with
 `python benchmarks/zoo_cards.py add NAME results/zoo/NAME/ddpg-seed1`, its measurements with
-`python benchmarks/zoo_measure.py NAME --what openloop cost sac random`, and every card with
-`python benchmarks/zoo_cards.py cards`.
+`python benchmarks/zoo_measure.py NAME --what openloop cost sac random` (a planning latent:
+`--what openloop`, and `python benchmarks/mppi_pareto.py NAME --out results/mppi_pareto/NAME`),
+and every card with `python benchmarks/zoo_cards.py cards`.
 """
 MARGIN = 50.0
 """Return difference (5% of a DMC task's 1000) beyond which SAC on the latent wins or loses."""
@@ -451,7 +453,13 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") 
         "at the nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, final return, "
         "mean of 2 seeds, on raw states / on the latent; the latent wins, ties or loses when both "
         f"the final return and the mean over evaluations differ by more than {MARGIN:.0f} in the "
-        "same direction. Each name links its card.\n\n"
+        "same direction. Each name links its card.\n\nThe kind column says what a latent is "
+        "for. A `features + actor (DDPG)` latent was trained with its own DDPG agent: wrap an "
+        "env with it for any agent, or plan guided by its stored actor and critic. A `planning "
+        "only (MPPI)` latent (a name ending in `-dynamics`) was trained by TCRL-dynamics on data "
+        "its own MPPI plans collected, at the paper's per-task action repeat, and holds no actor: "
+        "its TCRL return is the greedy plan's, and its card compares every controller of the task "
+        "on the same seeded starts ([docs/planning.md](planning.md)).\n\n"
         + table + "\n\nWritten by `python benchmarks/zoo_cards.py cards`.\n\n" + STORAGE)
     text = readme.read_text()
     block = f"<!-- zoo-table -->\n{table}\n<!-- /zoo-table -->"
