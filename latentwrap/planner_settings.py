@@ -43,7 +43,7 @@ DEFAULTS: dict[str, Any] = {
 #: ``fast``      12       128         16      3           2           0.3          if stored
 #: ``realtime``  6        16          4       1           2           0            16 policy
 #:                                                                                 samples
-#: (no actor)    12       32          4       1           2           0            off
+#: (no actor)    12       32          4       2           2           0.3          off
 #: ============  =======  ==========  ======  ==========  ==========  ===========  ============
 #:
 #: ``"policy_guidance": "auto"`` guides the plan when the checkpoint holds a DDPG actor and
@@ -51,7 +51,8 @@ DEFAULTS: dict[str, Any] = {
 #: short plan with as many actor-proposed sequences as sampled ones and the critic's value at
 #: the horizon (the value stands in for the steps not planned); without them (a ``--mode
 #: dynamics`` checkpoint, or ``policy_guidance=False``), the full horizon with a small smooth
-#: population, :data:`UNGUIDED_PRESETS`. Their latency and return per checkpoint, beside the
+#: population refitted twice, the best elite kept from one iteration and plan to the next,
+#: :data:`UNGUIDED_PRESETS`. Their latency and return per checkpoint, beside the
 #: checkpoint's own actor: ``docs/planning.md`` (``benchmarks/mppi_pareto.py``).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -66,8 +67,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: few samples lean on the actor's proposals and the critic's value, which an unguided plan
 #: has to make up with a longer horizon and more samples.
 UNGUIDED_PRESETS: dict[str, dict[str, Any]] = {
-    "realtime": {"horizon": 12, "population": 32, "elites": 4, "iterations": 1,
-                 "noise_beta": 2.0, "keep_elites": 0.0, "policy_guidance": False},
+    "realtime": {"horizon": 12, "population": 32, "elites": 4, "iterations": 2,
+                 "noise_beta": 2.0, "keep_elites": 0.3, "policy_guidance": False},
 }
 
 
