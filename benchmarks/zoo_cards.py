@@ -31,10 +31,12 @@ import hashlib
 import json
 import re
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zoo_stats
 
 ROOT = Path(__file__).resolve().parents[1]
 LATENTS = ROOT / "latentwrap" / "latents"
@@ -61,8 +63,13 @@ A run becomes a zoo latent with
 `--what openloop`, and `python benchmarks/mppi_pareto.py NAME --out results/mppi_pareto/NAME`),
 and every card with `python benchmarks/zoo_cards.py cards`.
 """
-MARGIN = 50.0
-"""Return difference (5% of a DMC task's 1000) beyond which SAC on the latent wins or loses."""
+NEITHER = "neither learned in every seed"
+"""The verdict's flag where neither input learned the task in every seed (:class:`TaskVerdict`)."""
+SENTENCES = {"better": "does better than", "worse": "does worse than",
+             "not separable": "cannot be told apart from"}
+"""How a card's sentence says each verdict of :data:`zoo_stats.VERDICTS`."""
+PROFILE = "sac-profile.png"
+"""The performance-profile plot, in ``docs/zoo/``."""
 
 
 def read_index() -> dict[str, Any]:
@@ -193,22 +200,44 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
     return facts, curves
 
 
-def verdict(raw: dict[str, float], latent: dict[str, float]) -> str:
-    """Wins / ties / loses: both the final return and the mean over evaluations must differ by
-    more than :data:`MARGIN` in the same direction.
+def finals(sac: dict[str, Any], variant: str) -> list[float]:
+    """The final evaluation return of each of ``sac``'s runs on ``variant``, in seed order."""
+    return [r["final_eval_return"] for r in sorted(sac["runs"], key=lambda r: r["seed"])
+            if r["variant"] == variant]
 
-    Example:
-        >>> verdict({"final_mean": 100, "curve_mean": 80}, {"final_mean": 900, "curve_mean": 600})
-        'wins'
-        >>> verdict({"final_mean": 739, "curve_mean": 431}, {"final_mean": 735, "curve_mean": 461})
-        'ties'
-    """
-    gaps = [latent[k] - raw[k] for k in ("final_mean", "curve_mean")]
-    if all(g > MARGIN for g in gaps):
-        return "wins"
-    if all(g < -MARGIN for g in gaps):
-        return "loses"
-    return "ties"
+
+def verdict(sac: dict[str, Any], random: dict[str, Any] | None) -> zoo_stats.TaskVerdict:
+    """The task's verdict (:func:`zoo_stats.task_verdict`) from the final returns of every run in
+    ``sac`` (:func:`sac_results`'s facts) and the random-action baseline (``None``: not
+    measured)."""
+    return zoo_stats.task_verdict(finals(sac, "raw"), finals(sac, "latent"),
+                                  None if random is None else random["mean"])
+
+
+def verdict_label(v: zoo_stats.TaskVerdict) -> str:
+    """The index's ``sac_verdict``: the word, and :data:`NEITHER` where it applies."""
+    return v.word + (f"; {NEITHER}" if v.neither_learned else "")
+
+
+def meaning(v: zoo_stats.TaskVerdict, env_steps: int, random: dict[str, Any] | None) -> str:
+    """The card's sentence on what the SAC comparison says."""
+    d, (n_raw, n_latent) = v.difference, v.runs
+    text = (f"At {env_steps // 1000}k env steps, SAC on this latent {SENTENCES[v.word]} SAC on "
+            f"raw states: the mean final return on the latent minus on raw states is "
+            f"{d.text('+.1f')} ({zoo_stats.CONFIDENCE:.0%} bootstrap interval over {n_raw} raw "
+            f"and {n_latent} latent runs).")
+    if not v.separable:
+        text += (f" {n_raw} and {n_latent} runs cannot separate the two at this level whatever "
+                 "they score (the smallest p-value an exact permutation test of them can reach "
+                 f"is {zoo_stats.smallest_p(n_raw, n_latent):.2f}); that takes "
+                 f"{zoo_stats.runs_needed()} runs a side.")
+    elif v.word == "not separable":
+        text += " The interval holds 0."
+    if v.neither_learned and random is not None:
+        text += (f" Neither input ended more than {zoo_stats.MARGIN:.0f} above random actions "
+                 f"({random['mean']:.1f}) in every seed: at this budget SAC has not reliably "
+                 "learned the task on either input, so the comparison says little.")
+    return text
 
 
 # ------------------------------------------------------------------------------------ writing
@@ -313,28 +342,22 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                       for source, c in sac.get("copied", {}).items()),
                   "",
                   "| observations | final return (mean +/- std over seeds) | mean over "
-                  "evaluations |", "| --- | --- | --- |",
+                  "evaluations | each seed's final return |", "| --- | --- | --- | --- |",
                   f"| raw states | {raw['final_mean']:.1f} +/- {raw['final_std']:.1f} | "
-                  f"{raw['curve_mean']:.1f} |",
+                  f"{raw['curve_mean']:.1f} | {each(finals(sac, 'raw'))} |",
                   f"| this latent | {lat['final_mean']:.1f} +/- {lat['final_std']:.1f} | "
-                  f"{lat['curve_mean']:.1f} |",
-                  f"| random actions | {random_text} | |", ""]
-        word = verdict(raw, lat)
-        learned = random is None or max(raw["final_mean"], lat["final_mean"]) > (
-            random["mean"] + MARGIN)
-        figures["sac_verdict"] = word + ("" if learned else "; neither beats random actions")
-        sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
-        lines += ["## What it means", "",
-                  f"At {sac['env_steps'] // 1000}k env steps, SAC on this latent {sentence} SAC "
-                  f"on raw states (final {lat['final_mean']:.0f} against {raw['final_mean']:.0f}, "
-                  f"{lat['curve_mean']:.0f} against {raw['curve_mean']:.0f} over the "
-                  f"evaluations; a gap within {MARGIN:.0f} on either counts as a tie)."
-                  + ("" if learned else
-                     f" Neither ends more than {MARGIN:.0f} above random actions "
-                     f"({random['mean']:.1f}): at this budget SAC has not learned the task on "
-                     "either input, so the comparison says little."), ""]
+                  f"{lat['curve_mean']:.1f} | {each(finals(sac, 'latent'))} |",
+                  f"| random actions | {random_text} | | |", ""]
+        v = verdict(sac, random)
+        figures["sac_verdict"] = verdict_label(v)
+        figures["sac_difference"] = v.difference.rounded(1)
+        figures["sac_runs"] = list(v.runs)
+        lines += ["## What it means", "", meaning(v, sac["env_steps"], random), "",
+                  "How the verdict is reached, and the zoo's figures over every task: "
+                  "[the SAC comparison, judged](../zoo.md#the-sac-comparison-judged).", ""]
     else:
         figures["sac_raw"] = figures["sac_latent"] = figures["sac_verdict"] = None
+        figures["sac_difference"] = figures["sac_runs"] = None
         done = "" if sac is None else " Runs done so far: " + ", ".join(
             f"{r['variant']} seed {r['seed']} (final {r['final_eval_return']:.1f})"
             for r in sac["runs"]) + "."
@@ -357,6 +380,11 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
     plot(cards_dir / f"{name}.png", ours, authors, curves, random, openloop, steps, others)
     return figures
+
+
+def each(returns: list[float]) -> str:
+    """``"100.0, 886.0"``: each run's return, in seed order."""
+    return ", ".join(f"{r:.1f}" for r in returns)
 
 
 def openloop_rows(rows: list[dict[str, str]], policies: tuple[str, ...],
@@ -432,8 +460,10 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
 
 
 def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") -> dict[str, Any]:
-    """Writes every card into ``docs/zoo/``, ``docs/zoo.md`` and the README's table (``readme``
-    ``None``: not the README, and not ``index.json`` either); returns the updated index."""
+    """Writes every card and the performance profile into ``docs/zoo/``, and ``docs/zoo.md``,
+    the SAC block of ``docs/results.md`` and the README's table and SAC paragraph (``readme``
+    ``None``: only the cards and the profile, and not ``index.json`` either); returns the updated
+    index."""
     import planning_cards
 
     index = read_index()
@@ -441,32 +471,242 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") 
         write = planning_cards.card if e.get("mode") == "dynamics" else card
         e.update(write(name, e, docs / "zoo"))
         print(f"{docs.name}/zoo/{name}.md")
+    j = judged(index)
+    if j["tasks"]:
+        zoo_stats.plot_profiles(docs / "zoo" / PROFILE, {
+            "SAC on raw states": j["scores"]["raw"], "SAC on the latent": j["scores"]["latent"]},
+            f"SB3 SAC at {j['env_steps'] // 1000}k env steps, {len(j['tasks'])} DMC tasks")
     if readme is None:
         return index
     write_index(index)
-    table = zoo_table()
+    table = zoo_table() + "\n\n" + wrap(aggregate_line(j))
     (docs / "zoo.md").write_text(
         "# The latent zoo\n\nPretrained TCRL latents shipped inside the package: pass the name "
         "wherever a checkpoint path is accepted, e.g. `LatentObservationWrapper(env, "
         "\"cheetah-run\")`. `python -m latentwrap zoo` prints this table. TCRL return: the "
-        "pretraining run's evaluation at the shipped checkpoint; the authors' mean: their 5 seeds "
-        "at the nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, final return, "
-        "mean of 2 seeds, on raw states / on the latent; the latent wins, ties or loses when both "
-        f"the final return and the mean over evaluations differ by more than {MARGIN:.0f} in the "
-        "same direction. Each name links its card.\n\nThe kind column says what a latent is "
+        "pretraining run's evaluation at the shipped checkpoint (where several seeds were run, "
+        "the best one's: the seeds column counts them); the authors' mean: their 5 seeds at the "
+        "nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, mean final return on "
+        "raw states / on the latent; latent vs raw: the verdict, and the mean final return on the "
+        "latent minus on raw states with its 95% bootstrap interval "
+        "([the SAC comparison, judged](#the-sac-comparison-judged)). Each name links its card."
+        "\n\nThe kind column says what a latent is "
         "for. A `features + actor (DDPG)` latent was trained with its own DDPG agent: wrap an "
         "env with it for any agent, or plan guided by its stored actor and critic. A `planning "
         "only (MPPI)` latent (a name ending in `-dynamics`) was trained by TCRL-dynamics on data "
         "its own MPPI plans collected, at the paper's per-task action repeat, and holds no actor: "
         "its TCRL return is the greedy plan's, and its card compares every controller of the task "
         "on the same seeded starts ([docs/planning.md](planning.md)).\n\n"
-        + table + "\n\nWritten by `python benchmarks/zoo_cards.py cards`.\n\n" + STORAGE)
+        + table + "\n\nWritten by `python benchmarks/zoo_cards.py cards`.\n\n"
+        + judged_section(j, index) + "\n" + STORAGE)
+    replace_block(docs / "results.md", "zoo-sac", judged_results(j))  # wrapped there
     text = readme.read_text()
     block = f"<!-- zoo-table -->\n{table}\n<!-- /zoo-table -->"
     new = re.sub(r"<!-- zoo-table -->.*?<!-- /zoo-table -->", lambda _: block, text, flags=re.S)
     readme.write_text(new.replace("](zoo/", "](docs/zoo/"))
-    print("docs/zoo.md, README.md")
+    replace_block(readme, "zoo-sac", wrap(judged_readme(j)))
+    print("docs/zoo.md, docs/results.md, README.md")
     return index
+
+
+def replace_block(file: Path, marker: str, body: str) -> None:
+    """Rewrites what lies between ``<!-- marker -->`` and ``<!-- /marker -->`` in ``file``.
+
+    Raises:
+        ValueError: If ``file`` has no such block.
+    """
+    text = file.read_text()
+    pattern = rf"<!-- {marker} -->.*?<!-- /{marker} -->"
+    if not re.search(pattern, text, flags=re.S):
+        raise ValueError(f"{file} has no <!-- {marker} --> block")
+    block = f"<!-- {marker} -->\n{body}\n<!-- /{marker} -->"
+    file.write_text(re.sub(pattern, lambda _: block, text, flags=re.S))
+
+
+# ------------------------------------------------------------------------ the comparison, judged
+
+
+def wrap(text: str) -> str:
+    """A paragraph wrapped at 100 columns, as the README and docs are."""
+    return textwrap.fill(text, 100, break_long_words=False, break_on_hyphens=False)
+
+
+def judged(index: dict[str, Any]) -> dict[str, Any]:
+    """Every DDPG latent's SAC comparison together: each task's runs, random baseline and
+    verdict, the normalised scores, and the aggregates with their intervals. A latent without
+    a finished comparison on both inputs, or without a random baseline, is left out (its card
+    says so); planning latents (``mode`` ``dynamics``) have no SAC runs."""
+    tasks: dict[str, dict[str, Any]] = {}
+    env_steps = set()
+    for name, e in index["latents"].items():
+        if e.get("mode") == "dynamics":
+            continue
+        sac, _ = sac_results(name, e)
+        random = load_json(ROOT / "results" / "random"
+                           / f"{task_of(e['env_id'])}-repeat{e['action_repeat']}.json")
+        if sac is None or random is None or not (finals(sac, "raw") and finals(sac, "latent")):
+            continue
+        env_steps.add(sac["env_steps"])
+        tasks[name] = {"raw": finals(sac, "raw"), "latent": finals(sac, "latent"),
+                       "random": random["mean"], "verdict": verdict(sac, random),
+                       "seeds_run": len(e.get("seeds_run") or [e.get("seed")])}
+    scores = {side: {n: zoo_stats.normalise(t[side], t["random"]) for n, t in tasks.items()}
+              for side in ("raw", "latent")}
+    out: dict[str, Any] = {"tasks": tasks, "scores": scores,
+                           "env_steps": max(env_steps, default=0)}
+    if tasks:
+        out["iqm"] = {s: zoo_stats.aggregate(scores[s], zoo_stats.iqm) for s in scores}
+        out["mean"] = {s: zoo_stats.aggregate(scores[s], zoo_stats.mean) for s in scores}
+        out["improvement"] = zoo_stats.probability_of_improvement(scores["raw"],
+                                                                  scores["latent"])
+    return out
+
+
+def _counts(j: dict[str, Any]) -> str:
+    """``"2 runs a side on each"``, or the range where tasks differ."""
+    runs = sorted({n for t in j["tasks"].values() for n in t["verdict"].runs})
+    return (f"{runs[0]} runs a side on each" if len(runs) == 1 else
+            f"{runs[0]} to {runs[-1]} runs a side")
+
+
+def aggregate_statement(j: dict[str, Any]) -> str:
+    """The zoo's SAC comparison in one statement, with its intervals."""
+    if not j["tasks"]:
+        return "No SAC comparison has finished yet."
+    iqm, avg, p = j["iqm"], j["mean"], j["improvement"]
+    words = [t["verdict"].word for t in j["tasks"].values()]
+    tally = ", ".join(f'"{w}" on {words.count(w)}' for w in zoo_stats.VERDICTS if w in words)
+    return (f"Over the {len(j['tasks'])} tasks ({_counts(j)}, SB3 SAC at "
+            f"{j['env_steps'] // 1000}k env steps, final returns normalised random-to-1000), "
+            f"SAC on the latent scores an interquartile mean of {iqm['latent'].text()} against "
+            f"{iqm['raw'].text()} on raw states (mean {avg['latent'].text()} against "
+            f"{avg['raw'].text()}), and a latent run ends above a raw run of the same task with "
+            f"probability {p.text()} ({zoo_stats.CONFIDENCE:.0%} stratified bootstrap "
+            f"intervals). Per task the verdict is {tally} of {len(words)}.")
+
+
+def aggregate_line(j: dict[str, Any]) -> str:
+    """The short form of :func:`aggregate_statement` that stands under the zoo table."""
+    if not j["tasks"]:
+        return "SAC on the latent against raw states: no comparison has finished yet."
+    iqm, p = j["iqm"], j["improvement"]
+    return (f"SAC on the latent against raw states over the {len(j['tasks'])} tasks "
+            f"({_counts(j)}, final returns normalised random-to-1000): interquartile mean "
+            f"{iqm['latent'].text()} against {iqm['raw'].text()}, P(latent run > raw run) "
+            f"{p.text()}, {zoo_stats.CONFIDENCE:.0%} stratified bootstrap intervals. Per task, "
+            f"a verdict needs {zoo_stats.runs_needed()} runs a side.")
+
+
+def judged_table(j: dict[str, Any]) -> list[str]:
+    """Each task's runs, difference with its interval, and verdict, as table lines."""
+    lines = ["| task | raw: each seed's final return | latent: each seed's final return | random "
+             "actions | latent - raw [95% CI] | verdict | learned in every seed (raw / latent) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, t in j["tasks"].items():
+        v = t["verdict"]
+        lines.append(f"| [{name}](zoo/{name}.md) | {each(t['raw'])} | {each(t['latent'])} | "
+                     f"{t['random']:.1f} | {v.difference.text('+.1f')} | {v.word} | "
+                     f"{'yes' if v.learned['raw'] else 'no'} / "
+                     f"{'yes' if v.learned['latent'] else 'no'} |")
+    return lines
+
+
+def judged_section(j: dict[str, Any], index: dict[str, Any]) -> str:
+    """``docs/zoo.md``'s section on the SAC comparison: the statement, the profile, each task's
+    verdict, and how they are reached."""
+    if not j["tasks"]:
+        return "## The SAC comparison, judged\n\nNo SAC comparison has finished yet.\n"
+    need = zoo_stats.runs_needed()
+    ddpg = {n: e for n, e in index["latents"].items() if e.get("mode") != "dynamics"}
+    several = {n: len(e["seeds_run"]) for n, e in ddpg.items() if len(e.get("seeds_run", [])) > 1}
+    lines = ["## The SAC comparison, judged", "", aggregate_statement(j), "",
+             f"![performance profiles of SAC on raw states and on the latent](zoo/{PROFILE})", "",
+             "The performance profiles: the fraction of all runs (every task, every seed) whose "
+             "normalised final return is above each score, with 95% stratified bootstrap bands. "
+             "A curve above the other everywhere is better over the whole distribution of runs, "
+             "not only on average.", "", *judged_table(j), "",
+             "How these figures are made (`benchmarks/zoo_stats.py`, called by `python "
+             "benchmarks/zoo_cards.py cards` from the committed results), following Agarwal et "
+             "al., \"Deep RL at the Edge of the Statistical Precipice\" (NeurIPS 2021):", "",
+             "- **Scores.** A run's score is its final evaluation return (10 seeded episodes at "
+             f"{j['env_steps'] // 1000}k env steps). Pooled over tasks it is normalised "
+             "random-to-1000: (return - random) / (1000 - random), with random the mean return "
+             "of uniformly random actions at the same action repeat (`results/random/`), so 0 is "
+             "random actions and 1 the most a DMC task pays. Not random-to-best: the best "
+             "measured return moves whenever a run is added.",
+             "- **Aggregates.** The interquartile mean (the mean of the middle half of every "
+             "run of every task; robust to one task's outliers, less noisy than the median) and "
+             "the mean. Their intervals come from a stratified bootstrap: each task's runs are "
+             "resampled within that task and input, "
+             f"{zoo_stats.N_RESAMPLES:,} times, percentile intervals, seed "
+             f"{zoo_stats.RANDOM_STATE} (rerunning reproduces them exactly).",
+             "- **Probability of improvement.** Per task, the fraction of (latent run, raw run) "
+             "pairs where the latent run ends higher (ties count half), averaged over tasks, "
+             "with its stratified bootstrap interval. Above 0.5 the latent tends to do better; "
+             "an interval holding 0.5 cannot tell.",
+             "- **Per task.** The mean final return on the latent minus on raw states, with a "
+             "95% bootstrap interval (each input's runs resampled on their own). \"better\" or "
+             "\"worse\" needs the interval wholly above or below 0 *and* enough runs to separate "
+             "two inputs at 95% at all: the smallest two-sided p-value an exact permutation "
+             "test of n and m runs can reach is 2 / C(n + m, n), 0.33 for 2 runs a side, so "
+             f"{need} runs a side are needed. With fewer, the bootstrap's \"95%\" interval is "
+             "only the span from the worst latent run minus the best raw run to the best minus "
+             "the worst, and it excludes 0 whenever the runs do not overlap: the verdict is "
+             "\"not separable\" at this number of runs, whatever the interval.",
+             f"- **Learned.** An input learned the task when every one of its runs ended more "
+             f"than {zoo_stats.MARGIN:.0f} (5% of 1000) above random actions; \"{NEITHER}\" "
+             "flags a task where neither input did, so the comparison says little there.",
+             "- **Library.** `scipy.stats.bootstrap` (resamples each sample on its own, which "
+             "with one sample per task and input is the stratified bootstrap) and "
+             "`scipy.stats.trim_mean` (the IQM), from scipy, which latentwrap already depends "
+             "on. Not `rliable` 1.2.0, the paper's own library: its repository was archived in "
+             "2025, it would add arch, seaborn and pandas for what is here a few lines over "
+             "scipy, and its intervals are the same percentile bootstrap.",
+             f"- **Seeds.** SAC: {_counts(j)} (seeds "
+             f"{sorted({s for n in j['tasks'] for s in sac_seeds(n, index)})}). Pretraining: "
+             "one seed a latent"
+             + ("" if not several else ", except " + ", ".join(
+                 f"{n} ({k} seeds run, the best one ships, and its TCRL return is that seed's)"
+                 for n, k in several.items()))
+             + "; the SAC runs use the shipped latent only, so they say nothing about the "
+             "spread between pretraining seeds.", ""]
+    return "\n".join(lines)
+
+
+def sac_seeds(name: str, index: dict[str, Any]) -> list[int]:
+    """The SAC seeds behind ``name``'s comparison."""
+    sac, _ = sac_results(name, index["latents"][name])
+    return [] if sac is None else sac["seeds"]
+
+
+def judged_results(j: dict[str, Any]) -> str:
+    """``docs/results.md``'s block on the zoo's latents."""
+    if not j["tasks"]:
+        return "No SAC comparison has finished yet."
+    return "\n".join([wrap(aggregate_statement(j)), "",
+                      *judged_table(j), "",
+                      f"![performance profiles](zoo/{PROFILE})", "",
+                      "How the verdicts and intervals are reached, with which library and why: "
+                      "[the SAC comparison, judged](zoo.md#the-sac-comparison-judged)."])
+
+
+def judged_readme(j: dict[str, Any]) -> str:
+    """The README's paragraph on the SAC comparison."""
+    if not j["tasks"]:
+        return "No SAC comparison has finished yet."
+    return (f"SAC (SB3 defaults, {j['env_steps'] // 1000}k env steps, evaluated every 5k on the "
+            "same seeded starts) on the raw state against the same SAC on "
+            "`LatentObservationWrapper(env, ckpt)`, for every zoo latent: the zoo table above, "
+            "and in full on each card. " + aggregate_statement(j)
+            + ("" if any(t["verdict"].separable for t in j["tasks"].values()) else
+               f" With {_counts(j).replace(' on each', '')} no single task can be separated at "
+               f"95%, whatever its runs score: that takes {zoo_stats.runs_needed()} a side.")
+            + " Neither input learned in every seed on "
+            + (", ".join(n for n, t in j["tasks"].items() if t["verdict"].neither_learned)
+               or "no task")
+            + ". The 100k env steps of pretraining are not counted in those "
+            f"{j['env_steps'] // 1000}k. How it is judged: "
+            "[docs/zoo.md](docs/zoo.md#the-sac-comparison-judged).")
 
 
 def zoo_table() -> str:

@@ -172,14 +172,38 @@ def _fmt(value: Any, spec: str = ".1f") -> str:
     return "-" if value is None else format(value, spec)
 
 
+def _verdict(e: dict[str, Any]) -> str:
+    """The table's ``latent vs raw`` cell: the verdict, the difference of mean final returns with
+    its interval, and whether neither input learned; ``-`` where not measured."""
+    verdict = e.get("sac_verdict")
+    if not verdict:
+        return "-"
+    word, *flag = verdict.split("; ", 1)
+    if e.get("sac_difference"):
+        value, low, high = e["sac_difference"]
+        word += f", {value:+.0f}" + ("" if low is None else f" [{low:+.0f}, {high:+.0f}]")
+    return "; ".join([word, *flag])
+
+
+def _seeds(e: dict[str, Any]) -> str:
+    """The table's ``seeds`` cell: pretraining seeds run (the best one ships where several ran)
+    and SAC runs on raw states + on the latent."""
+    pretraining = len(e.get("seeds_run") or [e.get("seed")])
+    text = f"{pretraining}, best ships" if pretraining > 1 else f"{pretraining}"
+    runs = e.get("sac_runs")
+    return text + " / " + ("-" if not runs else f"{runs[0]}+{runs[1]}")
+
+
 def table() -> str:
     """The zoo as a Markdown table: name, kind (:data:`KINDS`), env id, env steps, the training
     run's last evaluation return (the greedy actor, or the greedy plan for a ``dynamics``
     latent) beside the authors' mean at the same budget, SAC on raw states / on the latent at
-    50k env steps, and whether the latent wins, ties or loses against raw states there (its card
-    says why)."""
+    50k env steps (mean final return), the verdict on the latent against raw states with the
+    difference of means and its 95% bootstrap interval (its card says why), and how many seeds
+    stand behind the figures: pretraining seeds run (the best ships) / SAC runs raw+latent."""
     head = ["name", "kind", "env id", "env steps", "TCRL return", "authors' mean (at)",
-            "SAC raw / latent (50k)", "latent vs raw"]
+            "SAC raw / latent (50k)", "latent vs raw: latent - raw [95% CI]",
+            "seeds: TCRL / SAC raw+latent"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for name in names():
         e = entry(name)
@@ -190,7 +214,7 @@ def table() -> str:
         lines.append(f"| {name} | {KINDS[e.get('mode') or 'ddpg']} | `{e['env_id']}` | "
                      f"{e['env_steps']:,} | "
                      f"{_fmt(e.get('eval_return'))} | {authors} | {sac} | "
-                     f"{e.get('sac_verdict') or '-'} |")
+                     f"{_verdict(e)} | {_seeds(e)} |")
     return "\n".join(lines)
 
 

@@ -140,16 +140,25 @@ def test_the_command_prints_one_row_per_name() -> None:
         assert f"{zoo.entry(name)['env_steps']:,}" in row
         # the kind column says what the latent is for, as the index records how it was trained
         assert row.split(" | ")[1] == zoo.KINDS[zoo.kind(name)]
+        cells = row.rstrip(" |").split(" | ")
         if zoo.kind(name) == "dynamics":  # no actor: no SAC comparison, a planning card
-            assert row.rstrip(" |").split(" | ")[-1] == "-"
+            assert cells[-2] == "-" and cells[-1].endswith(" / -")
             card = (ROOT / "docs" / "zoo" / f"{name}.md").read_text()
             assert "## Planning on the same starts" in card
             continue
-        # the verdict column says what the card's own sentence says
-        word = row.rstrip(" |").split(" | ")[-1].split(";")[0]
-        sentence = {"wins": "beats", "ties": "ties with", "loses": "loses to"}[word]
+        # the seeds column counts the pretraining seeds run and the SAC runs a side
+        record = zoo.entry(name)
+        assert cells[-1].startswith(f"{len(record['seeds_run'])}")
+        assert cells[-1].endswith(f" / {record['sac_runs'][0]}+{record['sac_runs'][1]}")
+        # the verdict column says what the card's own sentence says (the verdict itself is
+        # checked against the runs in tests/test_zoo_stats.py)
+        word = cells[-2].split(",")[0].split(";")[0]
         card = (ROOT / "docs" / "zoo" / f"{name}.md").read_text()
-        assert f"SAC on this latent {sentence} SAC on raw states" in card
+        assert f"SAC on this latent {SENTENCES[word]} SAC on raw states" in card
+
+
+SENTENCES = {"better": "does better than", "worse": "does worse than",
+             "not separable": "cannot be told apart from"}
 
 
 def test_the_wheel_ships_the_zoo_and_every_name_loads_outside_the_checkout(
@@ -194,24 +203,27 @@ def _cards_module():
 
 def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
-    index = _cards_module().cards(docs=tmp_path, readme=None)
+    cards = _cards_module()
+    index = cards.cards(docs=tmp_path, readme=None)
     recorded = json.loads((zoo.ZOO_DIR / "index.json").read_text())["latents"]
     for name in NAMES:
         assert (tmp_path / "zoo" / f"{name}.md").read_text() == (
             ROOT / "docs" / "zoo" / f"{name}.md").read_text()
         assert (tmp_path / "zoo" / f"{name}.png").stat().st_size > 10_000
         assert index["latents"][name] == recorded[name]
+    assert (tmp_path / "zoo" / cards.PROFILE).stat().st_size > 10_000
     docs = (ROOT / "docs" / "zoo.md").read_text() + (ROOT / "README.md").read_text()
     for name in NAMES:
         assert f"[{name}](" in docs
-
-
-def test_the_verdict_needs_both_figures_past_the_margin() -> None:
-    verdict = _cards_module().verdict
-    assert verdict({"final_mean": 500, "curve_mean": 400}, {"final_mean": 600, "curve_mean": 420}) \
-        == "ties"
-    assert verdict({"final_mean": 500, "curve_mean": 400}, {"final_mean": 400, "curve_mean": 300}) \
-        == "loses"
+    # the statements over every task, with their intervals, are the committed ones
+    judged = cards.judged(index)
+    zoo_md = (ROOT / "docs" / "zoo.md").read_text()
+    assert cards.judged_section(judged, index) in zoo_md
+    assert cards.wrap(cards.aggregate_line(judged)) in zoo_md
+    readme = (ROOT / "README.md").read_text()
+    assert cards.wrap(cards.aggregate_line(judged)) in readme
+    assert cards.wrap(cards.judged_readme(judged)) in readme
+    assert cards.judged_results(judged) in (ROOT / "docs" / "results.md").read_text()
 
 
 def _sac_run(directory: Path, variant: str, seed: int, returns: list[float],
