@@ -10,7 +10,10 @@ run for it).
 
 ``cards`` reads only committed files and rewrites, for every zoo entry, ``docs/zoo/NAME.md`` and
 ``docs/zoo/NAME.png``, the figures in ``index.json`` (what ``python -m latentwrap zoo`` prints),
-``docs/zoo.md`` and the README's zoo table, so running it again reproduces them:
+``docs/zoo.md``, the README's zoo table and SAC paragraph, the SAC block of ``docs/results.md``
+and the performance profile ``docs/zoo/sac-profile.png``, so running it again reproduces them.
+The SAC verdicts, aggregates and intervals come from ``benchmarks/zoo_stats.py`` (seeded
+bootstraps). It reads:
 
 - pretraining: ``<run>/eval.csv`` and ``<run>/provenance.json`` (``benchmarks/learning.py``),
   beside the authors' per-seed evaluations in ``results/authors/tcrl.csv``;
