@@ -595,9 +595,9 @@ def aggregate_line(j: dict[str, Any]) -> str:
     iqm, p = j["iqm"], j["improvement"]
     return (f"SAC on the latent against raw states over the {len(j['tasks'])} tasks "
             f"({_counts(j)}, final returns normalised random-to-1000): interquartile mean "
-            f"{iqm['latent'].text()} against {iqm['raw'].text()}, P(latent run > raw run) "
-            f"{p.text()}, {zoo_stats.CONFIDENCE:.0%} stratified bootstrap intervals. Per task, "
-            f"a verdict needs {zoo_stats.runs_needed()} runs a side.")
+            f"{iqm['latent'].text()} against {iqm['raw'].text()}, probability that a latent run "
+            f"ends above a raw run {p.text()}, {zoo_stats.CONFIDENCE:.0%} stratified bootstrap "
+            f"intervals. Per task, a verdict needs {zoo_stats.runs_needed()} runs a side.")
 
 
 def judged_table(j: dict[str, Any]) -> list[str]:
