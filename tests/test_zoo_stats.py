@@ -224,3 +224,11 @@ def test_the_statements_that_were_wrong_are_corrected() -> None:
     assert zoo.entry("pendulum-swingup")["sac_verdict"].endswith(CARDS.NEITHER)
     row = next(r for r in zoo.table().splitlines() if r.startswith("| finger-spin |"))
     assert "772.1" in row and row.rstrip(" |").endswith("2, best ships / 2+2")
+
+
+def test_planning_latents_are_left_out_of_the_comparison() -> None:
+    index = {"latents": {"x-dynamics": {"mode": "dynamics", "env_id": "dm_control/x-v0",
+                                        "action_repeat": 8}}}
+    judged = CARDS.judged(index)
+    assert judged["tasks"] == {}
+    assert CARDS.aggregate_statement(judged) == "No SAC comparison has finished yet."
