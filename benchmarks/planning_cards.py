@@ -2,6 +2,8 @@
 
     python benchmarks/planning_cards.py table     # the same-starts table of docs/planning.md
 
+(the condensed table: each task's actor, presets and best cheap plan; a card shows every row).
+
 A planning latent (``--mode dynamics``, a zoo name ending in ``-dynamics``) has no actor, so its
 card is about plans: the planning return against env steps, the model's open-loop error over the
 plan horizon, and what each controller scores on the same seeded starts, beside the task's DDPG
@@ -34,6 +36,9 @@ PARETO = ROOT / "results" / "mppi_pareto"
 SUFFIX = "-dynamics"
 #: The real-time budget a recommendation keeps to: 50 plans a second.
 BUDGET_MS = 20.0
+#: How close to the best return (a fraction of it) a cheaper controller may come and still be
+#: the one recommended: returns within 2% are within the spread of 10 episodes on these tasks.
+CLOSE = 0.02
 #: Horizons the card's open-loop table shows (the plan horizon is 12).
 HORIZONS = (1, 2, 4, 6, 8, 10, 12, 16, 20)
 
@@ -80,14 +85,24 @@ def controllers(task: str, pareto: Path = PARETO) -> list[dict[str, Any]]:
     return out
 
 
+def _pick(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The cheapest of ``rows`` whose return is within :data:`CLOSE` of the best one's."""
+    best = max(r["return"] for r in rows)
+    return min((r for r in rows if r["return"] >= best - CLOSE * abs(best)),
+               key=lambda r: r["ms"])
+
+
 def recommend(rows: list[dict[str, Any]], budget_ms: float = BUDGET_MS) -> str:
-    """One sentence: the best controller within ``budget_ms``, the best one that needs no actor
-    within it, and the paper setting of the planning latent, each with its return and cost.
+    """One sentence: which controller to pick within ``budget_ms`` (the cheapest one whose
+    return is within :data:`CLOSE` of the best there), and, where that one needs the DDPG actor,
+    the one to pick without an actor; each with its return and cost.
 
     Example:
         >>> rows = [
         ...     {"latent": "ddpg", "name": "t", "config": "actor", "label": "the actor",
         ...      "ms": 0.3, "return": 800.0, "guided": True},
+        ...     {"latent": "ddpg", "name": "t", "config": "realtime", "label": "guided plan",
+        ...      "ms": 15.0, "return": 805.0, "guided": True},
         ...     {"latent": "dynamics", "name": "t-dynamics", "config": "realtime",
         ...      "label": "plan", "ms": 12.0, "return": 780.0, "guided": False}]
         >>> recommend(rows)  # doctest: +NORMALIZE_WHITESPACE
@@ -97,13 +112,13 @@ def recommend(rows: list[dict[str, Any]], budget_ms: float = BUDGET_MS) -> str:
     fast = [r for r in rows if r["ms"] <= budget_ms]
     if not fast:
         return f"No controller measured for this task runs within {budget_ms:g} ms per action."
-    best = max(fast, key=lambda r: r["return"])
+    best = _pick(fast)
     text = (f"Pick {best['label']} of `{best['name']}` ({best['return']:.1f} at "
             f"{best['ms']:.1f} ms per action)")
     free = [r for r in fast if not r["guided"]]
     actor = next((r for r in rows if r["config"] == "actor"), None)
     if best["guided"] and free:
-        alt = max(free, key=lambda r: r["return"])
+        alt = _pick(free)
         versus = f", {alt['return'] / actor['return']:.2f} of the actor" if actor and actor[
             "return"] > 0 else ""
         text += (f"; without an actor, {alt['label']} of `{alt['name']}` ({alt['return']:.1f} "
@@ -111,9 +126,19 @@ def recommend(rows: list[dict[str, Any]], budget_ms: float = BUDGET_MS) -> str:
     return text + "."
 
 
-def same_starts_table(tasks: list[str], pareto: Path = PARETO) -> str:
+#: The controllers of a task's condensed row set: the DDPG latent's actor, its guided
+#: ``realtime`` (measured under its sizes' name in older rows) and unguided paper setting, and
+#: the planning latent's presets.
+SHOWN = {"ddpg": ("actor", "realtime", "h6-p16x4x1-beta2-policy100", "paper"),
+         "dynamics": ("paper", "fast", "realtime")}
+
+
+def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: bool = False
+                      ) -> str:
     """The Markdown table of every controller of ``tasks`` on the same seeded starts, with one
-    recommendation line per task below it."""
+    recommendation line per task below it; ``condensed``: only the rows of :data:`SHOWN` and
+    the planning latent's best other one within :data:`BUDGET_MS` (the recommendation still
+    weighs every row)."""
     lines = ["| task | latent | controller | needs | ms per action | return (mean +/- std) | "
              "of the actor | of the planning latent's paper setting |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -125,8 +150,15 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO) -> str:
         actor = next((r["return"] for r in rows if r["config"] == "actor"), None)
         paper = next((r["return"] for r in rows if r["latent"] == "dynamics"
                       and r["config"] == "paper"), None)
+        shown = rows
+        if condensed:
+            shown = [r for r in rows if r["config"] in SHOWN[r["latent"]]]
+            others = [r for r in rows if r["latent"] == "dynamics" and r["ms"] <= BUDGET_MS
+                      and r["config"] not in SHOWN["dynamics"]]
+            if others:
+                shown.append(max(others, key=lambda r: r["return"]))
         order = {"actor": 0}
-        for r in sorted(rows, key=lambda r: (r["latent"], order.get(r["config"], 1), -r["ms"])):
+        for r in sorted(shown, key=lambda r: (r["latent"], order.get(r["config"], 1), -r["ms"])):
             needs = "actor and critic" if r["guided"] else "nothing"
             frac_actor = f"{r['return'] / actor:.2f}" if actor else "-"
             frac_paper = f"{r['return'] / paper:.2f}" if paper and r["latent"] == "dynamics" \
@@ -255,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     if args != ["table"]:
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
-    print(same_starts_table(tasks_measured()))
+    print(same_starts_table(tasks_measured(), condensed=True))
     return 0
 
 

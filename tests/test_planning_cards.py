@@ -103,3 +103,27 @@ def test_a_card_names_its_training_planner_and_every_section(pareto: Path,
     assert "Not measured yet: `python benchmarks/zoo_measure.py walk-dynamics" in text
     assert "## Planning on the same starts" in text and "- **walk**: Pick" in text
     assert (tmp_path / "cards" / "walk-dynamics.png").stat().st_size > 0
+
+
+def test_a_controller_within_two_percent_of_the_best_wins_by_its_cost(tmp_path: Path) -> None:
+    # a plan 0.5% above the actor at 40x its cost is within the spread: the actor is the pick
+    write_rows(tmp_path / "spin", [row("actor", 0.3, 800.0), row("realtime", 12.0, 804.0, 16)])
+    write_rows(tmp_path / "spin-dynamics", [row("realtime", 15.0, 700.0),
+                                            row("p16x4x2-beta2-keep", 9.0, 690.0)])
+    text = planning_cards.recommend(planning_cards.controllers("spin", tmp_path))
+    assert text.startswith("Pick the DDPG latent's own actor alone of `spin` (800.0 at 0.3 ms")
+    # and without an actor the cheaper plan within 2% of the best one (690 >= 700 - 14)
+    assert "without an actor, unguided plan p16x4x2-beta2-keep of `spin-dynamics`" in text
+
+
+def test_the_condensed_table_keeps_the_presets_the_actor_and_the_best_cheap_plan(
+        pareto: Path) -> None:
+    write_rows(pareto / "run", [row("actor", 0.4, 500.0), row("p32x4x1-beta2", 12.0, 200.0)])
+    write_rows(pareto / "run-dynamics", [row("paper", 600.0, 450.0), row("realtime", 15.0, 400.0),
+                                         row("p16x4x2-beta2-keep", 9.0, 420.0),
+                                         row("p24x4x2-beta2-keep", 12.0, 410.0),
+                                         row("p64x8x2-beta2-keep", 40.0, 440.0)])
+    table = planning_cards.same_starts_table(["run"], pareto, condensed=True)
+    shown = [line.split(" | ")[2] for line in table.splitlines() if line.startswith("| run |")]
+    assert shown == ["the DDPG latent's own actor alone", "unguided plan `paper`",
+                     "unguided plan `realtime`", "unguided plan p16x4x2-beta2-keep"]
