@@ -169,6 +169,39 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: boo
     return "\n".join(lines + [""] + advice)
 
 
+def summary(tasks: list[str], pareto: Path = PARETO) -> str:
+    """The README's paragraph: per task, the planning latent's ``realtime`` and paper-setting
+    returns beside the DDPG latent's own actor on the same starts, and which tasks plan well
+    without an actor (``realtime`` at 90% of the actor or more)."""
+    parts, good, short = [], [], []
+    for task in tasks:
+        rows = {(r["latent"], r["config"]): r for r in controllers(task, pareto)}
+        realtime, actor = rows.get(("dynamics", "realtime")), rows.get(("ddpg", "actor"))
+        if realtime is None or actor is None:
+            continue
+        paper = rows.get(("dynamics", "paper"))
+        paper_text = "" if paper is None else f", the paper setting {paper['return']:.0f}"
+        parts.append(f"{task} {realtime['return']:.0f} at {realtime['ms']:.1f} ms per action"
+                     f"{paper_text}, against the actor's {actor['return']:.0f}")
+        (good if realtime["return"] >= 0.9 * actor["return"] else short).append(f"`{task}`")
+    if not parts:
+        return "Not measured yet: `python benchmarks/mppi_pareto.py NAME-dynamics`."
+    text = ("On the same 10 seeded starts, at one thread, `realtime` on the planning latents "
+            "returned " + "; ".join(parts) + " (the DDPG latent's own actor alone, "
+            "[docs/planning.md](docs/planning.md)).")
+    if good:
+        verb = "keeps" if len(good) == 1 else "keep"
+        text += (f" Planned without an actor, {', '.join(good)} {verb} 90% or more of the "
+                 "actor's return")
+        text += "; " if short else "."
+    else:
+        text += " "
+    if short:
+        text += (f"{'o' if good else 'O'}n {', '.join(short)} a real-time plan keeps less, and "
+                 "the DDPG latent's actor (or a plan it guides) is the better controller.")
+    return text
+
+
 def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
          ) -> dict[str, Any]:
     """Writes ``NAME.md`` and ``NAME.png`` of planning latent ``name`` into ``cards_dir``;

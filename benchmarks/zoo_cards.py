@@ -508,7 +508,11 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") 
     new = re.sub(r"<!-- zoo-table -->.*?<!-- /zoo-table -->", lambda _: block, text, flags=re.S)
     readme.write_text(new.replace("](zoo/", "](docs/zoo/"))
     replace_block(readme, "zoo-sac", wrap(judged_readme(j)))
-    print("docs/zoo.md, docs/results.md, README.md")
+    measured = planning_cards.tasks_measured()
+    replace_block(docs / "planning.md", "same-starts",
+                  planning_cards.same_starts_table(measured, condensed=True))
+    replace_block(readme, "planning-summary", wrap(planning_cards.summary(measured)))
+    print("docs/zoo.md, docs/results.md, docs/planning.md, README.md")
     return index
 
 

@@ -127,3 +127,17 @@ def test_the_condensed_table_keeps_the_presets_the_actor_and_the_best_cheap_plan
     shown = [line.split(" | ")[2] for line in table.splitlines() if line.startswith("| run |")]
     assert shown == ["the DDPG latent's own actor alone", "unguided plan `paper`",
                      "unguided plan `realtime`", "unguided plan p16x4x2-beta2-keep"]
+
+
+def test_the_readme_summary_says_which_tasks_plan_well_without_an_actor(tmp_path: Path) -> None:
+    write_rows(tmp_path / "cup", [row("actor", 0.1, 960.0)])
+    write_rows(tmp_path / "cup-dynamics", [row("realtime", 16.0, 950.0)])
+    write_rows(tmp_path / "pole", [row("actor", 0.3, 840.0)])
+    write_rows(tmp_path / "pole-dynamics", [row("realtime", 17.0, 530.0),
+                                            row("paper", 600.0, 858.0)])
+    text = planning_cards.summary(["cup", "pole"], tmp_path)
+    assert "cup 950 at 16.0 ms per action, against the actor's 960" in text
+    assert "pole 530 at 17.0 ms per action, the paper setting 858, against the actor's 840" in text
+    assert "`cup` keeps 90% or more of the actor's return; on `pole` a real-time plan keeps less" \
+        in text
+    assert planning_cards.summary(["walk"], tmp_path).startswith("Not measured yet")
