@@ -369,8 +369,13 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     assert [r["config"] for r in rows] == configs.split(",")
     assert all(r["checkpoint"] == "pend" and r["actions_timed"] == "6" for r in rows)
     assert all(float(r["ms_per_action_mean"]) > 0 for r in rows)
+    from latentwrap.planner_settings import UNGUIDED_PRESETS
+
+    unguided = UNGUIDED_PRESETS["realtime"]  # no actor stored: realtime's actor-free sizes
     assert [(r["population"], r["iterations"], r["noise_beta"]) for r in rows] == [
-        ("512", "6", "0.0"), ("32", "1", "2.0"), ("64", "2", "0.0")]  # realtime: unguided
+        ("512", "6", "0.0"),
+        (str(unguided["population"]), str(unguided["iterations"]), str(unguided["noise_beta"])),
+        ("64", "2", "0.0")]
     assert rows[0]["fraction_of_paper"] == "1.0000" and rows[0]["torch_version"]
     returns = [[float(x) for x in r["returns"].split(";")] for r in rows]
     assert all(len(r) == 2 for r in returns)
