@@ -15,7 +15,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from latentwrap.extras import DMC_PREFIX
+#: ``latentwrap.extras.DMC_PREFIX``, spelled out: importing latentwrap imports torch, and
+#: ``python -m pretrain --help`` answers without it.
+DMC_PREFIX = "dm_control/"
 
 __all__ = ["Config", "PRESETS", "task_name", "default_preset"]
 

@@ -18,7 +18,7 @@ Example:
     >>> watch.check()
     Traceback (most recent call last):
     ...
-    pretrain.agent.NonFiniteLossError: loss/critic is inf
+    latentwrap.errors.NonFiniteLossError: loss/critic is inf
     >>> watch.pending
     0
 """

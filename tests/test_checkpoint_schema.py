@@ -62,6 +62,11 @@ def test_the_shipped_checkpoints_load_with_their_actor_and_critic(file: Path) ->
     # Older files carry no digest; a file that carries one had it checked by the load above.
     assert len(ckpt.config.get("sha256", "0" * 64)) == 64
     assert torch.isfinite(latents(ckpt)).all()
+    if ckpt.config["training"].get("mode") == "dynamics":  # a planning latent: no policy
+        assert not any(k.startswith(("actor.", "critic.")) for k in ckpt.tensors)
+        with pytest.raises(ValueError, match=r"holds no 'actor\.\*' tensors"):
+            load_policy(ckpt)
+        return
     actor, critic = load_policy(ckpt)
     z = latents(ckpt)
     assert torch.isfinite(critic(z, actor(z))[0]).all()
