@@ -43,6 +43,11 @@ CLOSE = 0.02
 HORIZONS = (1, 2, 4, 6, 8, 10, 12, 16, 20)
 
 
+#: The columns that make two rows the same plan.
+_SIZES = ("horizon", "population", "elites", "iterations", "noise_beta", "keep_elites",
+          "policy_samples")
+
+
 def _read_csv(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -81,7 +86,8 @@ def controllers(task: str, pareto: Path = PARETO) -> list[dict[str, Any]]:
                         "return": float(r["return_mean"]), "std": float(r["return_std"]),
                         "episodes": int(r["episodes"]),
                         "guided": r["config"] == "actor" or int(r["policy_samples"]) > 0,
-                        "revision": r["git_revision"], "load": r["load_average"]})
+                        "revision": r["git_revision"], "load": r["load_average"],
+                        "sizes": tuple(r.get(k) for k in _SIZES)})
     return out
 
 
@@ -140,8 +146,8 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: boo
     the planning latent's best other one within :data:`BUDGET_MS` (the recommendation still
     weighs every row)."""
     lines = ["| task | latent | controller | needs | ms per action | return (mean +/- std) | "
-             "of the actor | of the planning latent's paper setting |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "of the actor | of the planning latent's paper setting | revision |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     advice = []
     for task in tasks:
         rows = controllers(task, pareto)
@@ -153,8 +159,9 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: boo
         shown = rows
         if condensed:
             shown = [r for r in rows if r["config"] in SHOWN[r["latent"]]]
+            same = {(r["latent"], r["sizes"]) for r in shown}
             others = [r for r in rows if r["latent"] == "dynamics" and r["ms"] <= BUDGET_MS
-                      and r["config"] not in SHOWN["dynamics"]]
+                      and ("dynamics", r["sizes"]) not in same]
             if others:
                 shown.append(max(others, key=lambda r: r["return"]))
         order = {"actor": 0}
@@ -164,7 +171,8 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: boo
             frac_paper = f"{r['return'] / paper:.2f}" if paper and r["latent"] == "dynamics" \
                 else "-"
             lines.append(f"| {task} | `{r['name']}` | {r['label']} | {needs} | {r['ms']:.1f} | "
-                         f"{r['return']:.1f} +/- {r['std']:.1f} | {frac_actor} | {frac_paper} |")
+                         f"{r['return']:.1f} +/- {r['std']:.1f} | {frac_actor} | {frac_paper} | "
+                         f"{r['revision']} |")
         advice.append(f"- **{task}**: {recommend(rows)}")
     return "\n".join(lines + [""] + advice)
 

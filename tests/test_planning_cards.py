@@ -27,9 +27,10 @@ def write_rows(folder: Path, rows: list[dict[str, object]]) -> None:
                              "load_average": "2.0", "policy_samples": 0, **r})
 
 
-def row(config: str, ms: float, ret: float, samples: int = 0) -> dict[str, object]:
+def row(config: str, ms: float, ret: float, samples: int = 0, sizes: str = "") -> dict[str, object]:
+    """A CSV row; ``sizes`` stands for the plan's sizes (the config's name unless given)."""
     return {"config": config, "ms_per_action_mean": ms, "return_mean": ret,
-            "policy_samples": samples}
+            "policy_samples": samples, "population": sizes or config}
 
 
 @pytest.fixture
@@ -77,9 +78,9 @@ def test_the_table_gives_fractions_of_the_actor_and_of_the_paper_setting(pareto:
     lines = [line for line in table.splitlines() if line.startswith("| walk |")]
     assert len(lines) == 6 and lines[0].split(" | ")[2] == "the DDPG latent's own actor alone"
     realtime = next(line for line in lines if "`walk-dynamics` | unguided plan `realtime`" in line)
-    assert realtime.endswith("| 12.0 | 680.0 +/- 5.0 | 0.85 | 0.97 |")
+    assert realtime.endswith("| 12.0 | 680.0 +/- 5.0 | 0.85 | 0.97 | abc1234 |")
     guided = next(line for line in lines if "`walk` | guided plan `realtime`" in line)
-    assert "| actor and critic |" in guided and guided.endswith("| 1.02 | - |")
+    assert "| actor and critic |" in guided and guided.endswith("| 1.02 | - | abc1234 |")
     assert "- **walk**: Pick" in table and "**run**" not in table
 
 
@@ -141,3 +142,16 @@ def test_the_readme_summary_says_which_tasks_plan_well_without_an_actor(tmp_path
     assert "`cup` keeps 90% or more of the actor's return; on `pole` a real-time plan keeps less" \
         in text
     assert planning_cards.summary(["walk"], tmp_path).startswith("Not measured yet")
+
+
+def test_the_condensed_table_shows_a_plan_once_whatever_its_name(tmp_path: Path) -> None:
+    # a preset measured again under its sizes' name is the same plan: one row, the preset's
+    write_rows(tmp_path / "cup", [row("actor", 0.1, 960.0)])
+    write_rows(tmp_path / "cup-dynamics", [row("realtime", 13.0, 950.0, sizes="32x4x2"),
+                                           row("p32x4x2-beta2-keep", 16.0, 950.0,
+                                               sizes="32x4x2"),
+                                           row("p16x4x2-beta2-keep", 8.0, 920.0)])
+    table = planning_cards.same_starts_table(["cup"], tmp_path, condensed=True)
+    shown = [line.split(" | ")[2] for line in table.splitlines() if line.startswith("| cup |")]
+    assert shown == ["the DDPG latent's own actor alone", "unguided plan `realtime`",
+                     "unguided plan p16x4x2-beta2-keep"]
