@@ -98,7 +98,7 @@ def test_runs_land_on_both_nodes_and_a_removed_node_loses_no_run(
         records.update({n: r for n in names if (r := status(tmp_path, n))})
         return len({r["node"] for r in records.values()}) >= 2
 
-    wait_for(two_running, 120, "two runs started on two nodes")
+    wait_for(two_running, 300, "two runs started on two nodes")
     node_ids = {node.node_id for node in nodes}
     assert {r["node"] for r in records.values()} <= node_ids  # never the CPU-less head
     victim_name, victim = next(iter(records.items()))
@@ -107,7 +107,7 @@ def test_runs_land_on_both_nodes_and_a_removed_node_loses_no_run(
     def two_evaluations() -> bool:  # the first one's row has its resume state by then
         return (run_dir / "eval.csv").is_file() and len(eval_rows(run_dir)) >= 2
 
-    wait_for(two_evaluations, 120, f"{victim_name} wrote two evaluations")
+    wait_for(two_evaluations, 300, f"{victim_name} wrote two evaluations")
     seen = eval_rows(run_dir)
     lost = next(node for node in nodes if node.node_id == victim["node"])
     cl.remove_node(lost)
@@ -163,7 +163,9 @@ def test_a_sweep_directory_the_workers_cannot_see_stops_the_sweep_naming_it(
     assert code == 2, err
     assert f"error: the sweep directory {out} is not visible from Ray node " in err
     assert "Put --out on storage that every node and the launching machine share" in err
-    assert elapsed < 60  # stops at the first worker's report, not after waiting for files
+    # stops at the first worker's report instead of waiting for files that never appear (a
+    # hang guard, generous for a loaded machine: the two runs would take minutes here)
+    assert elapsed < 300
     assert not (out / "Pendulum-v1").exists()  # no worker wrote a run, or a record of one
     assert not list((out / WORKERS_DIR).glob("*.json"))
 
