@@ -47,6 +47,7 @@ def local_cluster(nodes: int = 2, cpus_per_node: int = 1
     """
     if nodes < 1 or cpus_per_node < 1:
         raise ValueError(f"nodes and cpus_per_node must be >= 1, got {nodes}, {cpus_per_node}")
+    import ray
     import ray._private.ray_constants as ray_constants
     from ray.cluster_utils import Cluster
 
@@ -71,6 +72,7 @@ def local_cluster(nodes: int = 2, cpus_per_node: int = 1
         yield cluster, workers
     finally:
         if cluster is not None:
+            ray.shutdown()  # a driver still connected (a failed sweep's) would block the removal
             cluster.shutdown()
         ray_constants.ENABLE_RAY_CLUSTER = saved_flag
         for key, value in saved_env.items():
