@@ -229,14 +229,14 @@ class MPPIController:
 
         ``"paper"`` is the constructor's defaults (horizon 12, 512 x 64 x 6, white noise, no
         guidance). ``"fast"`` (128 x 16 x 3, ``noise_beta=2``, ``keep_elites=0.3``) evaluates 8x
-        fewer model steps per action, for checkpoints with or without an actor. ``"realtime"``
-        plans 6 steps with 16 sampled and 16 actor-proposed sequences, one iteration, and the
-        critic's value at the horizon: 12.5-17.5 ms per action at one thread on a 2-core EPYC
-        (paper: 0.62-0.74 s) for 1.16-4.59x the paper setting's return on the walker-walk,
-        cheetah-run, cartpole-swingup and reacher-easy latents; with a weak actor (a 38k-step
-        reacher-easy latent) it kept 0.50x. It needs a DDPG actor and critic in the checkpoint
-        (it warns without them). Per checkpoint: ``docs/planning.md``
-        (``benchmarks/mppi_pareto.py``); the table is :data:`latentwrap.planner_settings.PRESETS`.
+        fewer model steps per action, guided where the checkpoint holds an actor and critic.
+        ``"realtime"`` is sized for 50 plans a second at one CPU thread, and sized for the
+        checkpoint in hand: with a DDPG actor and critic, 6 steps of 16 sampled and 16
+        actor-proposed sequences in one iteration, valued at the horizon by the critic; without
+        them (a ``--mode dynamics`` checkpoint, or ``policy_guidance=False``), 12 steps of 32
+        smooth sequences refitted twice, keeping the best elites. The sizes are
+        :data:`latentwrap.planner_settings.PRESETS` and ``UNGUIDED_PRESETS``; their latency and
+        return per checkpoint, beside the checkpoint's own actor: ``docs/planning.md``.
 
         Args:
             ckpt: As for :class:`MPPIController`.
