@@ -347,7 +347,9 @@ def run_sweep(opts: SweepOptions, *, stream: Any = None, train: Train | None = N
     started = not ray.is_initialized()
     context = None
     if started and opts.address is None:
-        context = ray.init(num_cpus=os.cpu_count(), include_dashboard=False,
+        # "local": a new instance on this machine, even where a stale
+        # /tmp/ray/ray_current_cluster names one that is gone
+        context = ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False,
                            log_to_driver=False)
     elif started:
         context = ray.init(address=opts.address, log_to_driver=False)
