@@ -30,10 +30,10 @@ import torch
 from op_profile import breakdown
 from provenance import describe
 
-from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint, save_checkpoint
 from latentwrap.model import WorldModel
-from latentwrap.mppi import MPPIController
-from latentwrap.planner_settings import PRESETS
+from latentwrap.planner.controller import MPPIController
+from latentwrap.planner.settings import PRESETS
 from latentwrap.policy import Actor, Critic
 
 

@@ -38,13 +38,13 @@ import numpy as np
 import torch
 from provenance import cpu_model, git_revision, load_average
 
-from latentwrap.actions import recorded_action_bounds
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.schema import check_action_bounds
 from latentwrap.encoder import LatentEncoder
-from latentwrap.envs import make_env_from_checkpoint
-from latentwrap.guidance import PolicyGuidance
-from latentwrap.mppi import MPPIController
-from latentwrap.planner_settings import DEFAULTS, PRESETS
+from latentwrap.envs.make import make_env_from_checkpoint
+from latentwrap.planner.controller import MPPIController
+from latentwrap.planner.guidance import PolicyGuidance
+from latentwrap.planner.settings import DEFAULTS, PRESETS
 from latentwrap.policy import load_policy
 
 matplotlib.use("Agg")  # files only, no display
@@ -155,7 +155,7 @@ class ActorController:
                              "trained with --mode ddpg); this one holds none")
         self.encoder = LatentEncoder(ckpt, device="cpu")
         self.actor, _ = load_policy(ckpt)
-        self.low, self.high = recorded_action_bounds(
+        self.low, self.high = check_action_bounds(
             ckpt.config.get("action_space"), ckpt.model.action_dim, "ActorController")
 
     def reset(self) -> None:

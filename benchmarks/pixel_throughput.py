@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from provenance import describe
 
-from latentwrap.pixels import gl_backend, make_pixel_env
+from latentwrap.envs.pixels import gl_backend, make_pixel_env
 from pretrain.agent import Agent
 from pretrain.augment import random_shift
 from pretrain.buffer import ReplayBuffer

@@ -77,8 +77,8 @@ def build_env(variant: str, env_id: str, repeat: int, ckpt: Any, *,
 class EvalEvery(BaseCallback):
     """Calls ``evaluate(env_step)`` on crossing each multiple of ``every`` env steps.
 
-    Env steps are counted from ``info["env_steps"]`` (what ``ActionRepeat`` really took, fewer at
-    an episode's end), else ``repeat`` per agent step.
+    Env steps are counted from ``info["env_steps"]`` (what ``CountedRepeatAction`` really took,
+    fewer at an episode's end), else ``repeat`` per agent step.
     """
 
     def __init__(self, evaluate: Callable[[int], None], every: int, repeat: int) -> None:

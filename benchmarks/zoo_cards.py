@@ -4,9 +4,9 @@
     python benchmarks/zoo_cards.py cards
 
 ``add NAME RUN_DIR`` stores the run's checkpoint (``RUN_DIR/latentwrap.safetensors``, or
-``--ckpt``) in bf16 as ``latentwrap/latents/NAME.safetensors`` and records it in
-``latentwrap/latents/index.json`` (file, SHA-256, env, env steps, the run it came from, the seeds
-run for it).
+``--ckpt``) in bf16 as ``latentwrap/checkpoint/latents/NAME.safetensors`` and records it in
+``latentwrap/checkpoint/latents/index.json`` (file, SHA-256, env, env steps, the run it came
+from, the seeds run for it).
 
 ``cards`` reads only committed files and rewrites, for every zoo entry, ``docs/zoo/NAME.md`` and
 ``docs/zoo/NAME.png``, the figures in ``index.json`` (what ``python -m latentwrap zoo`` prints),
@@ -42,19 +42,19 @@ import numpy as np
 import zoo_stats
 
 ROOT = Path(__file__).resolve().parents[1]
-LATENTS = ROOT / "latentwrap" / "latents"
+LATENTS = ROOT / "latentwrap" / "checkpoint" / "latents"
 INDEX = LATENTS / "index.json"
 CARDS = ROOT / "docs" / "zoo"
 AUTHORS = ROOT / "results" / "authors" / "tcrl.csv"
 STORAGE = """## Storage
 
-Each latent is one model-only checkpoint (`latentwrap/latents/<name>.safetensors`): the world model
-(encoder, momentum encoder, dynamics, reward) and, in a DDPG latent, the actor and critic that
-policy guidance uses; no optimiser state and no replay buffer. Tensors are stored in bf16, about 4
-MB a DDPG latent instead of 8 MB, 2.4 MB a planning one; `load_checkpoint` gives them back as
-float32 with exactly the stored values. `latentwrap/latents/index.json` records each file's SHA-256:
-a missing or damaged file raises `CheckpointError` naming the file and how to reinstall. The actors
-act the same from either storage: on the same 5 seeded starts, `python
+Each latent is one model-only checkpoint (`latentwrap/checkpoint/latents/<name>.safetensors`): the
+world model (encoder, momentum encoder, dynamics, reward) and, in a DDPG latent, the actor and
+critic that policy guidance uses; no optimiser state and no replay buffer. Tensors are stored in
+bf16, about 4 MB a DDPG latent instead of 8 MB, 2.4 MB a planning one; `load_checkpoint` gives them
+back as float32 with exactly the stored values. `latentwrap/checkpoint/latents/index.json` records
+each file's SHA-256: a missing or damaged file raises `CheckpointError` naming the file and how to
+reinstall. The actors act the same from either storage: on the same 5 seeded starts, `python
 experiments/checkpoint_precision.py FP32_DIR BF16_DIR --episodes 5 --threads 1` gave mean returns
 767.1 (float32) and 767.0 (bf16) on a cartpole-swingup checkpoint at 65k env steps, and 800.2 and
 798.0 on a reacher-easy one at 38k (`results/precision/checkpoint-bf16-*.txt`, with machine and
@@ -717,8 +717,8 @@ def judged_readme(j: dict[str, Any]) -> str:
 
 
 def zoo_table() -> str:
-    """The table of :mod:`latentwrap.zoo` with each name linked to its card."""
-    from latentwrap import zoo
+    """The table of :mod:`latentwrap.checkpoint.zoo` with each name linked to its card."""
+    from latentwrap.checkpoint import zoo
 
     zoo._index.cache_clear()
     head, rule, *rows = zoo.table().splitlines()

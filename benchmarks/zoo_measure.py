@@ -51,7 +51,7 @@ from latentwrap import (
     make_env_from_checkpoint,
 )
 from latentwrap.encoder import LatentEncoder
-from latentwrap.mppi import MPPIController
+from latentwrap.planner.controller import MPPIController
 from latentwrap.policy import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

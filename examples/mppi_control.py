@@ -25,7 +25,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from latentwrap import load_checkpoint, make_env_from_checkpoint
-from latentwrap.mppi import MPPIController
+from latentwrap.planner.controller import MPPIController
 from pretrain.config import Config
 from pretrain.trainer import Trainer
 

@@ -190,7 +190,7 @@ def make_policy(kind: str, ckpt: Any, env: Any, seed: int) -> Callable[[Any], np
 
         return ddpg
     if kind == "mppi":
-        from latentwrap.mppi import MPPIController
+        from latentwrap.planner.controller import MPPIController
 
         planner_cfg = (ckpt.config.get("training", {}).get("config") or {}).get("planner") or {}
         return MPPIController(ckpt, seed=seed, device="cpu", **planner_cfg).act

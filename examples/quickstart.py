@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from latentwrap import LatentObservationWrapper, load_checkpoint, make_env_from_checkpoint
-from latentwrap.extras import dmc_install_command, missing_dmc
+from latentwrap.envs.dmc import dmc_install_command, missing_dmc
 from latentwrap.policy import load_policy
 from pretrain.config import Config
 from pretrain.trainer import Trainer

@@ -12,14 +12,14 @@ Example:
 
 from typing import Any
 
+from latentwrap import _moved
 from latentwrap._version import __version__ as __version__
-from latentwrap.actions import ActionRepeat
 from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from latentwrap.envs import make_env, make_env_from_checkpoint
+from latentwrap.envs import CountedRepeatAction, make_env, make_env_from_checkpoint
 from latentwrap.errors import CheckpointError, UnknownLatentError
 from latentwrap.model import WorldModel, consistency_loss
-from latentwrap.mppi import MPPIController
 from latentwrap.observation import ObservationSpec, ScalarEntriesAsVectors
+from latentwrap.planner import MPPIController
 from latentwrap.wrappers import LatentObservationVectorWrapper, LatentObservationWrapper
 
 _SB3_NAMES = ("LatentFeaturesExtractor", "LatentVecEnvWrapper", "latent_policy_kwargs")
@@ -38,7 +38,7 @@ def __getattr__(name: str) -> Any:
                 "pip install 'latentwrap[sb3]'", name=exc.name,
             ) from exc
         return getattr(sb3, name)
-    raise AttributeError(f"module 'latentwrap' has no attribute {name!r}")
+    return _moved.moved_name(__name__, name)
 
 
 def __dir__() -> list[str]:
@@ -46,9 +46,9 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
-    "ActionRepeat",
     "Checkpoint",
     "CheckpointError",
+    "CountedRepeatAction",
     "UnknownLatentError",
     "LatentObservationVectorWrapper",
     "LatentObservationWrapper",

@@ -13,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from latentwrap import zoo
+from latentwrap.checkpoint import zoo
 
 
 def main(argv: Sequence[str] | None = None) -> int:

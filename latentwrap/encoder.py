@@ -24,12 +24,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from torch import nn
 
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
 from latentwrap.device import resolve_device
+from latentwrap.layers import NumpyMLP
 from latentwrap.model import WorldModel
-from latentwrap.observation import check_observation
+from latentwrap.observation.spec import check_observation
 from latentwrap.validation import check_bool
 
 __all__ = ["LatentEncoder"]
@@ -101,9 +101,7 @@ class LatentEncoder:
         self._reset_numpy_plan()
 
     def _reset_numpy_plan(self) -> None:
-        self._numpy_module: nn.Module | None = None
-        self._numpy_layers: list[_LinearView | float] | None = None
-        self._numpy_children: tuple[nn.Module, ...] = ()
+        self._numpy_mlp: NumpyMLP | None = None
 
     def check_space(self, space: gym.Space) -> None:
         """Raises if an env observation space does not fit the checkpoint."""
@@ -197,50 +195,18 @@ class LatentEncoder:
     def _encode_numpy(self, flat: np.ndarray) -> np.ndarray | None:
         """One observation through a CPU ``Linear``/``ELU`` encoder, in numpy; else ``None``.
 
-        The same float32 math as the torch module (``x @ W.T + b``, ``ELU``), minus torch's
-        per-call dispatch and its intra-op thread pool, whose threads wait on each other for a
-        tiny product and cost milliseconds on a busy CPU. The numpy arrays are views of the
-        parameters' memory (``Tensor.numpy()`` shares it), so in-place updates (optimiser and
-        EMA steps, ``load_state_dict``) are seen at once; a parameter replaced or moved (new
-        memory) makes the views be taken again.
+        The same float32 math as the torch module (:class:`latentwrap.layers.NumpyMLP`), minus
+        torch's per-call dispatch and its intra-op thread pool, whose threads wait on each other
+        for a tiny product. The views are taken again whenever the encoder's layers or their
+        memory change.
         """
         module = self.model.momentum_encoder if self.momentum else self.model.encoder
-        if module is not self._numpy_module or not self._views_current():
-            self._numpy_module = module
-            self._numpy_children = tuple(module) if isinstance(module, nn.Sequential) else ()
-            self._numpy_layers = _numpy_plan(module)
-        if self._numpy_layers is None or flat.dtype != np.float32:
+        net = self._numpy_mlp
+        if net is None or net.net is not module or not net.current():
+            net = self._numpy_mlp = NumpyMLP.of(module)
+        if net is None or flat.dtype != np.float32:
             return None
-        h = flat
-        with np.errstate(all="ignore"):  # inf/NaN propagate silently, as in torch
-            for step in self._numpy_layers:
-                if isinstance(step, float):  # ELU(alpha = step)
-                    # max(h, 0) + alpha * expm1(min(h, 0)), in place: ELU, bit for bit.
-                    h = h.copy() if h is flat else h  # never write into the caller's array
-                    neg = np.minimum(h, 0)
-                    np.expm1(neg, out=neg)
-                    if step != 1.0:
-                        neg *= step
-                    np.maximum(h, 0, out=h)
-                    h += neg
-                    continue
-                h = h @ step.weight_t
-                if step.bias is not None:
-                    h += step.bias
-        return h
-
-    def _views_current(self) -> bool:
-        """Whether the encoder still has the layers the plan was made from, and every cached
-        numpy view still shares its parameter's memory."""
-        if isinstance(self._numpy_module, nn.Sequential):
-            layers = tuple(self._numpy_module)
-            if len(layers) != len(self._numpy_children) or any(
-                    a is not b for a, b in zip(layers, self._numpy_children, strict=True)):
-                return False
-        for step in self._numpy_layers or ():
-            if not isinstance(step, float) and not step.current():
-                return False
-        return True
+        return net(flat)
 
 
 def _entry_of(key_shapes: Any, keys: tuple[str, ...] | None, column: int) -> str | None:
@@ -251,40 +217,3 @@ def _entry_of(key_shapes: Any, keys: tuple[str, ...] | None, column: int) -> str
         if column < end:
             return key
     return None
-
-
-class _LinearView:
-    """Numpy views of one ``nn.Linear``'s float32 CPU weight (transposed) and bias."""
-
-    __slots__ = ("layer", "weight", "bias_param", "weight_ptr", "bias_ptr", "weight_t", "bias")
-
-    def __init__(self, layer: nn.Linear) -> None:
-        self.layer, self.weight, self.bias_param = layer, layer.weight, layer.bias
-        self.weight_ptr = layer.weight.data_ptr()
-        self.bias_ptr = None if layer.bias is None else layer.bias.data_ptr()
-        self.weight_t = layer.weight.detach().numpy().T
-        self.bias = None if layer.bias is None else layer.bias.detach().numpy()
-
-    def current(self) -> bool:
-        """The layer holds the same parameters, in the same memory, as when the views were made."""
-        layer, bias = self.layer, self.bias_param
-        return (layer.weight is self.weight and layer.bias is bias
-                and self.weight.data_ptr() == self.weight_ptr
-                and (bias is None or bias.data_ptr() == self.bias_ptr))
-
-
-def _numpy_plan(module: nn.Module) -> list[_LinearView | float] | None:
-    """The encoder as numpy steps (a :class:`_LinearView` or an ELU's alpha), or ``None`` when it
-    is not a plain ``Sequential`` of float32 CPU ``Linear`` and ``ELU`` layers."""
-    if not isinstance(module, nn.Sequential) or len(module) == 0:
-        return None
-    plan: list[_LinearView | float] = []
-    for layer in module:
-        if isinstance(layer, nn.ELU):
-            plan.append(float(layer.alpha))
-        elif (isinstance(layer, nn.Linear) and layer.weight.device.type == "cpu"
-              and layer.weight.dtype == torch.float32):
-            plan.append(_LinearView(layer))
-        else:
-            return None
-    return plan

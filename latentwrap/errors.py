@@ -11,8 +11,8 @@ Example:
 
 from __future__ import annotations
 
-__all__ = ["CheckpointError", "NonFiniteLossError", "ResumeStateError", "SharedStorageError",
-           "UnknownLatentError"]
+__all__ = ["CheckpointError", "MovedNameError", "NonFiniteLossError", "ResumeStateError",
+           "SharedStorageError", "UnknownLatentError"]
 
 
 class CheckpointError(ValueError):
@@ -21,6 +21,13 @@ class CheckpointError(ValueError):
 
 class UnknownLatentError(FileNotFoundError):
     """A checkpoint argument that is neither an existing path nor a zoo name."""
+
+
+class MovedNameError(ImportError):
+    """A name that latentwrap no longer has at that path; the message says where it lives now.
+
+    An ``ImportError`` so that ``from old.module import name`` shows the message.
+    """
 
 
 class ResumeStateError(ValueError):

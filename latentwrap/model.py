@@ -25,91 +25,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["WorldModel", "mlp", "orthogonal_init_", "consistency_loss", "PixelEncoder",
-           "shared_input_mlps"]
+from latentwrap.layers import mlp, orthogonal_init_, shared_input_mlps
 
-
-def mlp(
-    in_dim: int,
-    hidden_dims: Sequence[int],
-    out_dim: int,
-    activation: type[nn.Module] = nn.ELU,
-) -> nn.Sequential:
-    """Builds ``Linear -> activation`` for each hidden width, then a final ``Linear``.
-
-    Args:
-        in_dim: Input features.
-        hidden_dims: Width of each hidden layer (may be empty).
-        out_dim: Output features; the output has no activation.
-        activation: Module class placed after every hidden ``Linear``.
-
-    Returns:
-        The network, orthogonally initialised with zero biases.
-
-    Example:
-        >>> mlp(3, (16, 16), 2)
-        Sequential(
-          (0): Linear(in_features=3, out_features=16, bias=True)
-          (1): ELU(alpha=1.0)
-          (2): Linear(in_features=16, out_features=16, bias=True)
-          (3): ELU(alpha=1.0)
-          (4): Linear(in_features=16, out_features=2, bias=True)
-        )
-    """
-    layers: list[nn.Module] = []
-    dims = [in_dim, *hidden_dims]
-    for d_in, d_out in zip(dims[:-1], dims[1:], strict=True):
-        layers += [nn.Linear(d_in, d_out), activation()]
-    layers.append(nn.Linear(dims[-1], out_dim))
-    net = nn.Sequential(*layers)
-    net.apply(orthogonal_init_)
-    return net
-
-
-def shared_input_mlps(x: torch.Tensor, nets: Sequence[nn.Sequential]) -> list[torch.Tensor]:
-    """Several ``mlp``-built nets applied to the same input, their first layers as one product.
-
-    The first ``Linear`` of every net reads ``x``, so their weights are stacked and applied in
-    one matrix product (one wide product runs faster than several skinny ones), followed by one
-    activation call when every net has the same activation next; each net's remaining layers
-    then run on its slice of the result. The parameters stay those of the nets, so state dicts
-    and gradients are the same as calling each net on ``x``, and so are the outputs, to float
-    rounding.
-
-    Args:
-        x: The shared input ``(..., in_dim)``.
-        nets: Nets starting with a ``Linear`` of ``in_dim`` inputs, e.g. from :func:`mlp`.
-
-    Returns:
-        ``[net(x) for net in nets]``, computed as above.
-
-    Example:
-        >>> nets = [mlp(3, (8,), 2), mlp(3, (8,), 1)]
-        >>> x = torch.randn(4, 3)
-        >>> fused = shared_input_mlps(x, nets)
-        >>> all(torch.allclose(f, net(x), atol=1e-6) for f, net in zip(fused, nets))
-        True
-    """
-    firsts = [net[0] for net in nets]
-    if len(nets) < 2 or not all(type(f) is nn.Linear and f.bias is not None for f in firsts):
-        return [net(x) for net in nets]
-    h = F.linear(x, torch.cat([f.weight for f in firsts]), torch.cat([f.bias for f in firsts]))
-    rest = [net[1:] for net in nets]
-    acts = [r[0] if len(r) else None for r in rest]
-    if all(type(a) is nn.ELU and a.alpha == acts[0].alpha for a in acts):
-        h = acts[0](h)  # one activation over the stacked outputs
-        rest = [r[1:] for r in rest]
-    parts = h.split([f.out_features for f in firsts], dim=-1)
-    return [r(part) if len(r) else part for r, part in zip(rest, parts, strict=True)]
-
-
-def orthogonal_init_(module: nn.Module) -> None:
-    """Orthogonal weights and zero biases for ``Linear`` and ``Conv2d`` layers (in place)."""
-    if isinstance(module, (nn.Linear, nn.Conv2d)):
-        gain = nn.init.calculate_gain("relu") if isinstance(module, nn.Conv2d) else 1.0
-        nn.init.orthogonal_(module.weight, gain=gain)
-        if module.bias is not None:
-            nn.init.zeros_(module.bias)
+__all__ = ["PixelEncoder", "WorldModel", "consistency_loss"]
 
 
 class PixelEncoder(nn.Module):
@@ -144,8 +62,8 @@ class PixelEncoder(nn.Module):
         self.apply(orthogonal_init_)
 
     #: Frames per convolution call: a large batch (the momentum encoder sees batch x horizon
-    #: frames) is encoded in slices this size, which keeps each activation small enough to be
-    #: reused by the allocator; 1.7x faster than one call over 1280 frames on this CPU.
+    #: frames) is encoded in slices this size, which keeps each activation small enough for the
+    #: allocator to reuse its memory instead of asking the system for more at every call.
     chunk: int = 128
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 The pretraining pipeline trains them (``pretrain/agent.py``); the library keeps their definition
 so a checkpoint's ``actor.*`` / ``critic.*`` tensors can be used without ``pretrain`` (policy
-guidance of :class:`latentwrap.mppi.MPPIController`).
+guidance of :class:`latentwrap.planner.controller.MPPIController`).
 
 Example:
     >>> import torch
@@ -19,8 +19,8 @@ import os
 import torch
 from torch import nn
 
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.model import mlp, orthogonal_init_, shared_input_mlps
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
+from latentwrap.layers import mlp, orthogonal_init_, shared_input_mlps
 
 __all__ = ["Actor", "Critic", "load_policy"]
 

@@ -39,10 +39,10 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from torch import nn
 
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
 from latentwrap.device import resolve_device
 from latentwrap.encoder import LatentEncoder
-from latentwrap.observation import (
+from latentwrap.observation.spec import (
     ObservationSpec,
     ScalarEntriesAsVectors,
     check_observation,

@@ -21,9 +21,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-__all__ = ["FLOAT32_MAX", "check_bool", "check_float", "check_int"]
+__all__ = ["FLOAT32_MAX", "check_bool", "check_box_actions", "check_float", "check_int"]
 
 #: The largest finite float32; a setting used in float32 math must stay below it.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -137,3 +138,23 @@ def check_bool(name: str, value: Any) -> bool:
             f"{name} must be a bool (True or False), got {type(value).__name__} {value!r}"
         )
     return bool(value)
+
+
+def check_box_actions(space: gym.Space, what: str) -> gym.spaces.Box:
+    """Returns ``space`` if it is a bounded ``Box``, else raises ``TypeError``/``ValueError``.
+
+    Args:
+        space: An action space.
+        what: Who needs it, for the message (e.g. ``"CountedRepeatAction"``).
+    """
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(
+            f"{what} needs a continuous Box action space, got {space}; TCRL models continuous "
+            "control, so discrete action spaces are not supported"
+        )
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        raise ValueError(
+            f"{what} needs finite action bounds, got low={space.low} high={space.high}; wrap the "
+            "env with gymnasium.wrappers.ClipAction/RescaleAction to give it finite bounds"
+        )
+    return space

@@ -27,7 +27,7 @@ from gymnasium.vector import VectorEnv, VectorObservationWrapper
 from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import ArrayType
 
-from latentwrap.checkpoint import Checkpoint
+from latentwrap.checkpoint.format import Checkpoint
 from latentwrap.device import resolve_device
 from latentwrap.encoder import LatentEncoder
 from latentwrap.validation import check_bool

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-#: ``latentwrap.extras.DMC_PREFIX``, spelled out: importing latentwrap imports torch, and
+#: ``latentwrap.envs.dmc.DMC_PREFIX``, spelled out: importing latentwrap imports torch, and
 #: ``python -m pretrain --help`` answers without it.
 DMC_PREFIX = "dm_control/"
 

@@ -1,9 +1,9 @@
 """The updates' precision: float32 by default, bf16 autocast when asked, and whether the
 hardware runs bf16 natively.
 
-float32 is the default everywhere: no paired-seed comparison yet shows bf16 learning as well on
-the DMC tasks (``--bf16`` forces it, ``--fp32`` forces float32). Where the hardware has no bf16
-arithmetic, bf16 autocast is emulated and can be slower than float32, so the pipeline warns:
+float32 is the default everywhere (``--bf16`` asks for bf16 autocast, ``--fp32`` forces
+float32); what is known of bf16's learning against float32's is in ``docs/results.md``. Where
+the hardware has no bf16 arithmetic, bf16 autocast is emulated and can be slower than float32, so the pipeline warns:
 a CUDA GPU with bf16 support, or a CPU with the ``amx_bf16`` or ``avx512_bf16`` flag, runs it
 natively.
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from latentwrap import planner_settings
 from latentwrap.device import resolve_device
-from latentwrap.mppi import MPPIController
-from latentwrap.rendering import register_dm_control
+from latentwrap.envs.rendering import register_dm_control
+from latentwrap.planner import settings as planner_settings
+from latentwrap.planner.controller import MPPIController
 from pretrain.config import Config
 from pretrain.resume import check_state
 from pretrain.trainer import RESUME_FILE

@@ -43,8 +43,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from latentwrap.envs.dmc import DMC_PREFIX
 from latentwrap.errors import SharedStorageError
-from latentwrap.extras import DMC_PREFIX
 from pretrain.sweep_summary import eval_rows as _rows
 from pretrain.sweep_summary import seed_stats, summarize
 from pretrain.sweep_worker import Train, _attempt, _train

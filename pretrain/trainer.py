@@ -43,11 +43,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from latentwrap.checkpoint import FILENAME as CHECKPOINT_FILE
-from latentwrap.checkpoint import Checkpoint, checkpoint_config, save_checkpoint
+from latentwrap.checkpoint.format import FILENAME as CHECKPOINT_FILE
+from latentwrap.checkpoint.format import Checkpoint, checkpoint_config, save_checkpoint
 from latentwrap.device import resolve_device
-from latentwrap.envs import make_env
-from latentwrap.observation import ObservationSpec
+from latentwrap.envs.make import make_env
+from latentwrap.observation.spec import ObservationSpec
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
 from pretrain.augment import random_shift
 from pretrain.buffer import ReplayBuffer
@@ -137,7 +137,7 @@ class Trainer:
         self.eval_starts = 0
         self.planner = None
         if cfg.mode == "dynamics":
-            from latentwrap.mppi import MPPIController
+            from latentwrap.planner.controller import MPPIController
 
             self.planner = MPPIController.from_preset(self._live_checkpoint(), device=self.device,
                                                       seed=cfg.seed, **cfg.planner)  # + "preset"
@@ -246,7 +246,7 @@ class Trainer:
                                 bool(terminated), bool(truncated))
                 ep_return += float(reward)
                 self.agent_step += 1
-                # fewer at an episode end: latentwrap's ActionRepeat reports the env steps it
+                # fewer at an episode end: latentwrap's CountedRepeatAction reports the env steps it
                 # took (Gymnasium's RepeatAction does not), and the pipeline counts env steps
                 taken = int(info.get("env_steps", cfg.action_repeat))
                 self.env_step += taken

@@ -14,11 +14,11 @@ from gymnasium import spaces
 
 from conftest import FakeEnv, dict_space
 from latentwrap import WorldModel
-from latentwrap.checkpoint import save_checkpoint
+from latentwrap.checkpoint.format import save_checkpoint
 from latentwrap.policy import Actor, Critic
 
 ROOT = Path(__file__).resolve().parents[1]
-REAL = sorted((ROOT / "latentwrap" / "latents").glob("*.safetensors"))
+REAL = sorted((ROOT / "latentwrap" / "checkpoint" / "latents").glob("*.safetensors"))
 """The pretrained checkpoints shipped with the package (bf16, with actor and critic)."""
 ENTRIES = (("velocity", (3,)), ("height", ()), ("orientations", (2, 2)))
 

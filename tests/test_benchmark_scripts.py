@@ -62,7 +62,7 @@ def test_probe_scores_a_linear_code_one_and_noise_zero() -> None:
 
 
 def test_reacher_targets_reads_each_seeded_start_target() -> None:
-    from latentwrap.envs import make_env
+    from latentwrap.envs.make import make_env
 
     env = make_env("dm_control/reacher-easy-v0", action_repeat=2)
     starts = [reacher_targets.target_of(env, seed) for seed in range(6)]
@@ -161,7 +161,7 @@ def test_loss_spikes_finds_the_jump_and_the_evaluation_after_it(tmp_path: Path, 
 
 
 def test_probe_state_of_a_dmc_env_is_its_state_observation() -> None:
-    from latentwrap.envs import make_env
+    from latentwrap.envs.make import make_env
 
     env = make_env("dm_control/cartpole-balance-v0", action_repeat=8)
     obs, _ = env.reset(seed=0)
@@ -369,7 +369,7 @@ def test_mppi_pareto_plays_every_configuration_from_the_same_seeded_starts(
     assert [r["config"] for r in rows] == configs.split(",")
     assert all(r["checkpoint"] == "pend" and r["actions_timed"] == "6" for r in rows)
     assert all(float(r["ms_per_action_mean"]) > 0 for r in rows)
-    from latentwrap.planner_settings import UNGUIDED_PRESETS
+    from latentwrap.planner.settings import UNGUIDED_PRESETS
 
     unguided = UNGUIDED_PRESETS["realtime"]  # no actor stored: realtime's actor-free sizes
     assert [(r["population"], r["iterations"], r["noise_beta"]) for r in rows] == [

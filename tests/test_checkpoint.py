@@ -18,7 +18,7 @@ from safetensors.torch import save_file
 import latentwrap
 from conftest import FakeEnv, dict_space, save_for_env
 from latentwrap import Checkpoint, CheckpointError, ObservationSpec, WorldModel
-from latentwrap.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
+from latentwrap.checkpoint.format import FORMAT_VERSION, load_checkpoint, save_checkpoint
 
 CUSTOM_ORDER = (("velocity", (3,)), ("height", ()), ("orientations", (2, 2)))
 

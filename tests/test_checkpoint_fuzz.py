@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from latentwrap import CheckpointError
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.checkpoint_schema import MAX_SIZE
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.schema import MAX_SIZE
 
 
 def fuzz(examples: int) -> Any:

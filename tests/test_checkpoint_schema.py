@@ -23,8 +23,8 @@ from checkpoint_files import (
 )
 
 from latentwrap import CheckpointError
-from latentwrap.checkpoint import load_checkpoint
-from latentwrap.checkpoint_schema import MAX_SIZE, policy_shapes
+from latentwrap.checkpoint.format import load_checkpoint
+from latentwrap.checkpoint.schema import MAX_SIZE, policy_shapes
 from latentwrap.policy import Actor, Critic, load_policy
 
 

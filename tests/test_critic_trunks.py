@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from latentwrap.checkpoint import load_checkpoint
+from latentwrap.checkpoint.format import load_checkpoint
 from latentwrap.policy import Critic, load_policy
 from pretrain.config import Config
 from pretrain.trainer import Trainer

@@ -117,9 +117,9 @@ def test_the_core_library_works_without_the_dmc_extra(tmp_path: Path) -> None:
         import numpy as np
         import pytest
         from latentwrap import *
-        from latentwrap.extras import dmc_install_command
+        from latentwrap.envs.dmc import dmc_install_command
         from latentwrap import LatentObservationWrapper, WorldModel, make_env
-        from latentwrap.pixels import make_pixel_env
+        from latentwrap.envs.pixels import make_pixel_env
         from pretrain.config import Config
         from pretrain.trainer import Trainer
 
@@ -184,13 +184,13 @@ def test_without_the_dmc_extra_a_dmc_test_is_skipped_and_other_failures_stay(
 
 def test_the_dmc_requirements_are_the_extras() -> None:
     # the install command for Python 3.13 names the packages itself: they must not drift
-    from latentwrap.extras import DMC_REQUIREMENTS
+    from latentwrap.envs.dmc import DMC_REQUIREMENTS
 
     assert list(DMC_REQUIREMENTS) == _project()["optional-dependencies"]["dmc"]
 
 
 def test_the_dmc_overrides_file_ships_with_the_package() -> None:
-    from latentwrap.extras import DMC_OVERRIDES
+    from latentwrap.envs.dmc import DMC_OVERRIDES
 
     assert DMC_OVERRIDES.is_file() and DMC_OVERRIDES.parent == ROOT / "latentwrap"
     tomllib = pytest.importorskip("tomllib")
@@ -199,7 +199,7 @@ def test_the_dmc_overrides_file_ships_with_the_package() -> None:
 
 
 def _override_lines() -> list[str]:
-    from latentwrap.extras import DMC_OVERRIDES
+    from latentwrap.envs.dmc import DMC_OVERRIDES
 
     lines = (line.strip() for line in DMC_OVERRIDES.read_text().splitlines())
     return [line for line in lines if line and not line.startswith("#")]
@@ -219,7 +219,7 @@ def test_the_dmc_overrides_drop_labmaze_from_python_3_13_on_only(version: str,
 
 
 def test_the_dmc_install_command_fits_the_python() -> None:
-    from latentwrap.extras import (
+    from latentwrap.envs.dmc import (
         DMC_INSTALL,
         DMC_OVERRIDES,
         DMC_REQUIREMENTS,

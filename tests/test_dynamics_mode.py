@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from latentwrap import MPPIController, load_checkpoint, make_env_from_checkpoint
-from latentwrap.planner_settings import UNGUIDED_PRESETS
+from latentwrap.planner.settings import UNGUIDED_PRESETS
 from pretrain.config import Config
 from pretrain.trainer import Trainer
 

@@ -12,10 +12,10 @@ import torch
 from gymnasium import spaces
 
 from conftest import FakeEnv, dict_obs, dict_space, save_for_env
-from latentwrap import ActionRepeat, ObservationSpec, load_checkpoint, make_env
-from latentwrap.actions import require_box_actions
+from latentwrap import CountedRepeatAction, ObservationSpec, load_checkpoint, make_env
 from latentwrap.device import resolve_device
-from latentwrap.envs import make_env_from_checkpoint
+from latentwrap.envs.make import make_env_from_checkpoint
+from latentwrap.validation import check_box_actions
 
 CARTPOLE = "dm_control/cartpole-swingup-v0"
 WALKER_LIKE = (("orientations", (14,)), ("height", ()), ("velocity", (9,)))
@@ -133,12 +133,12 @@ def test_check_space_names_expected_and_actual() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# ActionRepeat
+# CountedRepeatAction
 
 
 def test_action_repeat_sums_rewards() -> None:
     inner = FakeEnv(dict_space(), episode_length=100)
-    env = ActionRepeat(inner, 3)
+    env = CountedRepeatAction(inner, 3)
     env.reset(seed=0)
     action = np.array([0.5, -0.5], np.float32)
     obs, reward, terminated, truncated, info = env.step(action)
@@ -154,7 +154,7 @@ def test_action_repeat_sums_rewards() -> None:
 @pytest.mark.parametrize("end", ["terminated", "truncated"])
 def test_action_repeat_stops_at_the_end_of_an_episode(end: str) -> None:
     inner = FakeEnv(dict_space(), episode_length=5, end=end)
-    env = ActionRepeat(inner, 4)
+    env = CountedRepeatAction(inner, 4)
     env.reset()
     _, reward, terminated, truncated, _ = env.step(np.zeros(2, np.float32))
     assert (reward, terminated, truncated) == (10.0, False, False)
@@ -166,27 +166,28 @@ def test_action_repeat_stops_at_the_end_of_an_episode(end: str) -> None:
 
 def test_action_repeat_refuses_discrete_actions_and_bad_repeats() -> None:
     discrete = FakeEnv(dict_space(), spaces.Discrete(3))
-    with pytest.raises(TypeError, match=r"ActionRepeat needs a continuous Box action space, "
+    with pytest.raises(TypeError, match=r"CountedRepeatAction needs a continuous Box action space, "
                                         r"got Discrete\(3\)"):
-        ActionRepeat(discrete, 2)
+        CountedRepeatAction(discrete, 2)
     unbounded = FakeEnv(dict_space(), spaces.Box(-np.inf, np.inf, (2,)))
-    with pytest.raises(ValueError, match="ActionRepeat needs finite action bounds.*ClipAction"):
-        ActionRepeat(unbounded, 2)
+    with pytest.raises(ValueError,
+                       match="CountedRepeatAction needs finite action bounds.*ClipAction"):
+        CountedRepeatAction(unbounded, 2)
     for bad in (0, -1):
-        with pytest.raises(ValueError, match=f"repeat must be an integer >= 1, got {bad}"):
-            ActionRepeat(FakeEnv(), bad)
+        with pytest.raises(ValueError, match=f"num_repeats must be an integer >= 1, got {bad}"):
+            CountedRepeatAction(FakeEnv(), bad)
     for bad in (2.0, "2", True):
-        with pytest.raises(TypeError, match="repeat must be an integer >= 1, got"):
-            ActionRepeat(FakeEnv(), bad)
-    assert ActionRepeat(FakeEnv(), np.int64(2)).repeat == 2
+        with pytest.raises(TypeError, match="num_repeats must be an integer >= 1, got"):
+            CountedRepeatAction(FakeEnv(), bad)
+    assert CountedRepeatAction(FakeEnv(), np.int64(2)).repeat == 2
 
 
 def test_require_box_actions() -> None:
     box = spaces.Box(-1, 1, (2,))
-    assert require_box_actions(box, "x") is box
+    assert check_box_actions(box, "x") is box
     with pytest.raises(TypeError, match=r"planner needs a continuous Box action space, got "
                                         r"MultiBinary\(2\)"):
-        require_box_actions(spaces.MultiBinary(2), "planner")
+        check_box_actions(spaces.MultiBinary(2), "planner")
 
 
 def test_resolve_device() -> None:
@@ -203,7 +204,7 @@ def test_resolve_device() -> None:
 def test_make_env_dm_control_gives_dict_observations() -> None:
     env = make_env(CARTPOLE, action_repeat=2)
     try:
-        assert isinstance(env, ActionRepeat) and env.repeat == 2
+        assert isinstance(env, CountedRepeatAction) and env.repeat == 2
         assert isinstance(env.observation_space, spaces.Dict)
         assert {k: s.shape for k, s in env.observation_space.spaces.items()} == {
             "position": (3,), "velocity": (2,)}
@@ -213,7 +214,7 @@ def test_make_env_dm_control_gives_dict_observations() -> None:
         assert ObservationSpec.from_space(env.observation_space).flatten(obs).shape == (5,)
         # The action repeat is part of the env's spec, so gym.make(spec) rebuilds it too.
         rebuilt = gym.make(env.spec)
-        assert isinstance(rebuilt, ActionRepeat) and rebuilt.repeat == 2
+        assert isinstance(rebuilt, CountedRepeatAction) and rebuilt.repeat == 2
         rebuilt.close()
     finally:
         env.close()
@@ -221,7 +222,7 @@ def test_make_env_dm_control_gives_dict_observations() -> None:
 
 def test_make_env_without_repeat_and_with_kwargs() -> None:
     env = make_env("Pendulum-v1", g=3.0)
-    assert not isinstance(env, ActionRepeat) and env.unwrapped.g == 3.0
+    assert not isinstance(env, CountedRepeatAction) and env.unwrapped.g == 3.0
     with pytest.raises(TypeError, match=r"env 'CartPole-v1' needs a continuous Box action "
                                         r"space, got Discrete\(2\)"):
         make_env("CartPole-v1")
@@ -234,7 +235,7 @@ def test_make_env_from_checkpoint_rebuilds_id_repeat_and_kwargs(tmp_path: Path) 
     file, _ = save_for_env(tmp_path / "cp", env, env_id=CARTPOLE, action_repeat=4)
     for ckpt in (file.parent, str(file), load_checkpoint(file)):
         rebuilt = make_env_from_checkpoint(ckpt)
-        assert isinstance(rebuilt, ActionRepeat) and rebuilt.repeat == 4
+        assert isinstance(rebuilt, CountedRepeatAction) and rebuilt.repeat == 4
         assert rebuilt.spec.id == CARTPOLE
         assert rebuilt.observation_space == env.observation_space
         rebuilt.close()
@@ -244,7 +245,7 @@ def test_make_env_from_checkpoint_rebuilds_id_repeat_and_kwargs(tmp_path: Path) 
     file, _ = save_for_env(tmp_path / "pend", pendulum, env_id="Pendulum-v1",
                            env_kwargs={"g": 4.0})
     rebuilt = make_env_from_checkpoint(file)
-    assert not isinstance(rebuilt, ActionRepeat) and rebuilt.unwrapped.g == 4.0
+    assert not isinstance(rebuilt, CountedRepeatAction) and rebuilt.unwrapped.g == 4.0
     # Caller kwargs win over the recorded ones.
     assert make_env_from_checkpoint(file, g=5.0).unwrapped.g == 5.0
 

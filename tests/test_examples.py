@@ -62,7 +62,7 @@ def test_quickstart_without_the_dmc_extra_says_how_to_install_it_and_still_pretr
     # dm_control, shimmy and MuJoCo cannot import (as where the dmc extra is absent): the
     # shipped DMC checkpoint is left out with one line naming this Python's install command,
     # and the Pendulum pretraining, which needs no DMC, runs to the end
-    from latentwrap.extras import dmc_install_command
+    from latentwrap.envs.dmc import dmc_install_command
 
     script, out = ROOT / "examples" / "quickstart.py", tmp_path / "ckpt"
     code = "\n".join([

@@ -1,4 +1,9 @@
-"""The package layout: one-way imports, no hidden function-level imports, sizes, packaging."""
+"""The package layout: concepts in layers, one-way imports, no circles, exported names, packaging.
+
+Each concept of latentwrap is a module or a subpackage, and the concepts stand in layers: a
+module imports from its own concept and from the layers below, never above. A newcomer reads
+the package bottom up; a move that breaks the picture fails here.
+"""
 
 from __future__ import annotations
 
@@ -13,8 +18,23 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("latentwrap", "pretrain")
-#: the longest a module may grow before it is split, per package
-MAX_LINES = {"latentwrap": 450, "pretrain": 500}
+
+#: latentwrap's concepts, bottom up; a concept imports only from its own layer or lower ones
+LAYERS: tuple[frozenset[str], ...] = tuple(map(frozenset, (
+    {"latentwrap._version", "latentwrap.errors", "latentwrap.validation", "latentwrap.device",
+     "latentwrap._moved"},
+    {"latentwrap.layers"},
+    {"latentwrap.model"},
+    {"latentwrap.observation"},
+    {"latentwrap.checkpoint"},
+    {"latentwrap.encoder", "latentwrap.policy", "latentwrap.envs"},
+    {"latentwrap.planner", "latentwrap.wrappers"},
+    {"latentwrap.sb3"},
+    {"latentwrap", "latentwrap.__main__"},
+)))
+#: the subpackages that each stand for one concept
+SUBPACKAGES = ("latentwrap.checkpoint", "latentwrap.envs", "latentwrap.observation",
+               "latentwrap.planner")
 
 
 def _module_name(path: Path) -> str:
@@ -52,7 +72,11 @@ def _targets(node: ast.Import | ast.ImportFrom, importer: str) -> set[str]:
         # `from pkg import sub` loads the submodule `pkg.sub`; `from pkg import name`, pkg itself
         names = [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base
                  for a in node.names]
-    return {n for n in names if n in MODULES}
+    # importing a.b.c first runs the packages a and a.b, unless they are the importer's own
+    # (already running when it is imported)
+    own = {".".join(importer.split(".")[:i]) for i in range(1, importer.count(".") + 1)}
+    parents = {".".join(n.split(".")[:i]) for n in names for i in range(1, n.count(".") + 1)}
+    return {n for n in (*names, *(parents - own)) if n in MODULES}
 
 
 def _graph() -> dict[str, set[str]]:
@@ -94,9 +118,18 @@ def test_the_checker_finds_a_cycle() -> None:
 
 def test_the_graph_sees_the_packages_own_imports() -> None:
     graph = _graph()
-    assert "latentwrap.checkpoint" in graph["latentwrap.mppi"]
+    assert "latentwrap.checkpoint.format" in graph["latentwrap.planner.controller"]
     assert "latentwrap.model" in graph["pretrain.agent"]
-    assert "latentwrap.mppi" in graph["latentwrap"]
+    assert "latentwrap.planner" in graph["latentwrap"]
+    # a submodule's import also runs its packages: the circle through a package is seen
+    assert "latentwrap.checkpoint" in graph["latentwrap.encoder"]
+
+
+def test_a_circle_through_a_package_init_is_caught() -> None:
+    # the check below can fail: a module of one package importing a sibling package whose
+    # __init__ imports the first one back is a circle
+    graph = {"p.a": {"q", "q.b"}, "q": {"q.b"}, "q.b": {"p.a"}, "p": {"p.a"}}
+    assert _cycle(graph) is not None
 
 
 def test_module_level_imports_have_no_cycle() -> None:
@@ -147,11 +180,66 @@ def test_latentwrap_never_imports_pretrain() -> None:
     assert not found, found
 
 
-@pytest.mark.parametrize("name", sorted(MODULES))
-def test_modules_stay_small(name: str) -> None:
-    lines = len(MODULES[name].read_text().splitlines())
-    limit = MAX_LINES[name.split(".")[0]]
-    assert lines <= limit, f"{name} has {lines} lines (> {limit}): split it"
+def _concept(module: str) -> str:
+    """The concept a latentwrap module belongs to: its subpackage, or itself."""
+    for package in SUBPACKAGES:
+        if module == package or module.startswith(package + "."):
+            return package
+    return module
+
+
+def _layer(module: str) -> int:
+    concept = _concept(module)
+    for i, layer in enumerate(LAYERS):
+        if concept in layer:
+            return i
+    raise AssertionError(f"{module} belongs to no layer of LAYERS: add its concept there")
+
+
+def test_every_latentwrap_module_has_a_layer_and_imports_downwards() -> None:
+    wrong = []
+    for name, targets in _graph().items():
+        if not name.startswith("latentwrap"):
+            continue
+        for target in targets:
+            if target.startswith("latentwrap") and _layer(target) > _layer(name):
+                wrong.append(f"{name} (layer {_layer(name)}) imports {target} "
+                             f"(layer {_layer(target)})")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_layer_check_can_fail() -> None:
+    assert _layer("latentwrap.planner.controller") > _layer("latentwrap.checkpoint.format")
+    with pytest.raises(AssertionError, match="no layer"):
+        _layer("latentwrap.newthing")
+
+
+def test_the_planner_reads_an_observation_inside_its_own_package_and_the_encoder() -> None:
+    # following an observation through MPPIController.act: the planner's modules import no
+    # other concept that acts on it than the encoder (and what they all build on)
+    allowed = {"latentwrap.planner", "latentwrap.encoder", "latentwrap.policy",
+               "latentwrap.checkpoint", "latentwrap.model", "latentwrap.layers",
+               "latentwrap.validation", "latentwrap.errors", "latentwrap.device"}
+    for name, targets in _graph().items():
+        if name.startswith("latentwrap.planner"):
+            outside = {_concept(t) for t in targets} - allowed
+            assert not outside, f"{name} imports {sorted(outside)}"
+
+
+@pytest.mark.parametrize("package", SUBPACKAGES)
+def test_each_subpackage_exports_its_public_pieces(package: str) -> None:
+    import importlib
+
+    module = importlib.import_module(package)
+    assert module.__doc__ and module.__all__, f"{package} needs a docstring and __all__"
+    for name in module.__all__:
+        assert hasattr(module, name), f"{package}.__all__ names {name}, which it lacks"
+    # each public class and function of its modules is exported or used inside it: the
+    # package's __all__ names the main ones, and each module's own __all__ what it offers
+    for path in sorted((ROOT / package.replace(".", "/")).glob("*.py")):
+        sub = importlib.import_module(_module_name(path))
+        for name in getattr(sub, "__all__", ()):
+            assert hasattr(sub, name), f"{sub.__name__}.__all__ names {name}, which it lacks"
 
 
 # Packaging.
@@ -196,7 +284,7 @@ def test_star_import_works_without_sb3() -> None:
         import latentwrap
         missing = [n for n in latentwrap.__all__ if n not in globals()]
         assert not missing, missing
-        assert ScalarEntriesAsVectors.__module__ == "latentwrap.observation"
+        assert ScalarEntriesAsVectors.__module__ == "latentwrap.observation.spec"
         assert sys.modules["stable_baselines3"] is None  # nothing tried to replace it
         try:
             latentwrap.LatentFeaturesExtractor

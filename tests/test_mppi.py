@@ -1,4 +1,4 @@
-"""Tests for latentwrap.mppi: bounds, seeding, warm start, batching, SB3, refit, errors, NaN."""
+"""Tests for the MPPI controller: bounds, seeding, warm start, batching, SB3, refit, errors, NaN."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint, save_checkpoint
+from latentwrap.layers import elu_ as _elu_
 from latentwrap.model import WorldModel
-from latentwrap.mppi import MPPIController, _refit
-from latentwrap.rollout import BufferedRollout as _BufferedRollout
-from latentwrap.rollout import elu_ as _elu_
+from latentwrap.planner.controller import MPPIController, _refit
+from latentwrap.planner.rollout import BufferedRollout as _BufferedRollout
 
 SMALL = {"horizon": 3, "population": 32, "elites": 4, "iterations": 2}
 GOAL = 1.0

@@ -1,6 +1,5 @@
-"""Tests for the cheaper planning options of latentwrap.mppi and latentwrap.sampling: coloured
-noise, the elite memory, the policy-sample fraction, the presets, the settings' checks and the
-memory estimate."""
+"""Tests for the planner's cheaper options (controller and sampling): coloured noise, the elite
+memory, the policy-sample fraction, the presets, the settings' checks and the memory estimate."""
 
 from __future__ import annotations
 
@@ -12,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from latentwrap import planner_settings
-from latentwrap.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from latentwrap.envs import make_env_from_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint, save_checkpoint
+from latentwrap.envs.make import make_env_from_checkpoint
 from latentwrap.model import WorldModel
-from latentwrap.mppi import MPPIController
-from latentwrap.planner_settings import UNGUIDED_PRESETS
+from latentwrap.planner import settings as planner_settings
+from latentwrap.planner.controller import MPPIController
+from latentwrap.planner.sampling import coloured_noise
+from latentwrap.planner.settings import UNGUIDED_PRESETS
 from latentwrap.policy import Actor, Critic
-from latentwrap.sampling import coloured_noise
 
 SMALL = {"horizon": 6, "population": 32, "elites": 8, "iterations": 3}
 

@@ -32,7 +32,7 @@ from latentwrap import (
 )
 from latentwrap.device import available_devices, resolve_device
 from latentwrap.encoder import LatentEncoder
-from latentwrap.observation import check_observation, check_observation_layout
+from latentwrap.observation.spec import check_observation, check_observation_layout
 
 torch.set_num_threads(1)
 

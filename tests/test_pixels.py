@@ -20,12 +20,17 @@ from gymnasium.utils.env_checker import check_env
 
 from conftest import FakeEnv
 from latentwrap import LatentObservationWrapper, WorldModel, make_env_from_checkpoint
-from latentwrap import rendering as pixels_module
-from latentwrap.checkpoint import save_checkpoint
-from latentwrap.envs import make_env
-from latentwrap.extras import dmc_install_command
-from latentwrap.pixels import FrameStack, PixelObservation, make_pixel_env, resize_frame
-from latentwrap.rendering import select_gl_backend
+from latentwrap.checkpoint.format import save_checkpoint
+from latentwrap.envs import rendering as pixels_module
+from latentwrap.envs.dmc import dmc_install_command
+from latentwrap.envs.make import make_env
+from latentwrap.envs.pixels import (
+    ConcatFrameStack,
+    ResizedRenderObservation,
+    make_pixel_env,
+    resize_frame,
+)
+from latentwrap.envs.rendering import select_gl_backend
 from pretrain.buffer import ReplayBuffer
 
 torch.set_num_threads(1)
@@ -270,13 +275,13 @@ def test_render_kwargs_may_not_contradict_size() -> None:
 
 def test_wrappers_refuse_bad_envs() -> None:
     with pytest.raises(ValueError, match="render_mode='rgb_array'"):
-        PixelObservation(FramesEnv(render_mode=None), size=4)
+        ResizedRenderObservation(FramesEnv(render_mode=None), size=4)
     with pytest.raises(ValueError, match="cannot tell the render size"):
-        PixelObservation(FramesEnv(render_mode="rgb_array"))
+        ResizedRenderObservation(FramesEnv(render_mode="rgb_array"))
     with pytest.raises(TypeError, match="needs a Box observation space"):
-        FrameStack(FakeEnv(), 3)
+        ConcatFrameStack(FakeEnv(), 3)
     with pytest.raises(ValueError, match="k must be an int >= 1"):
-        FrameStack(FramesEnv(), 0)
+        ConcatFrameStack(FramesEnv(), 0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,7 +352,7 @@ def test_real_fallback_to_osmesa_when_egl_is_broken() -> None:
     # (dm_control's EGL renderer, imported by this process, set PYOPENGL_PLATFORM=egl.)
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env["__EGL_VENDOR_LIBRARY_FILENAMES"] = "/nonexistent/egl_vendor.json"
-    code = ("from latentwrap.rendering import select_gl_backend, _probe\n"
+    code = ("from latentwrap.envs.rendering import select_gl_backend, _probe\n"
             "print(_probe('egl'), select_gl_backend())\n")
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120, check=False)

@@ -31,7 +31,7 @@ SCRIPT = textwrap.dedent(
     import torch
 
     torch.set_num_threads(1)
-    from latentwrap.envs import make_env
+    from latentwrap.envs.make import make_env
     from latentwrap.model import WorldModel, consistency_loss
 
     # 1. Render: build a pixel env, reset, step, render.

@@ -262,7 +262,7 @@ def test_steps_count_env_steps_after_action_repeat(tmp_path: Path) -> None:
             counted["steps"] += 1
             return self.env.step(action)
 
-    trainer.env.env = Count(trainer.env.env)  # under the ActionRepeat wrapper
+    trainer.env.env = Count(trainer.env.env)  # under the CountedRepeatAction wrapper
     result = trainer.run()
     assert result["env_step"] == 200 and result["agent_step"] == 100
     assert counted["steps"] == 200
@@ -351,7 +351,7 @@ def test_resume_at_its_budget_writes_a_missing_checkpoint(tmp_path: Path) -> Non
 
 # ------------------------------------------------------------------------ atomic writes
 @pytest.mark.parametrize(("module", "victim"), [
-    ("latentwrap.checkpoint", CKPT_FILE), ("pretrain.resume", RESUME_FILE),
+    ("latentwrap.checkpoint.format", CKPT_FILE), ("pretrain.resume", RESUME_FILE),
 ])
 def test_crash_during_a_write_keeps_the_previous_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, module: str, victim: str

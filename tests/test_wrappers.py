@@ -299,7 +299,7 @@ def test_single_observation_fast_path_matches_torch(tmp_path: Path) -> None:
             assert z.shape == (50,) and z.dtype == np.float32
             assert_latent_close(z, want)
             assert_latent_close(enc.encode_tensor(row).numpy(), want)
-    assert online._numpy_layers is not None  # the fast path was taken
+    assert online._numpy_mlp is not None  # the fast path was taken
 
     # Weights are read at each call: an optimiser step and an EMA update are seen at once.
     opt = torch.optim.SGD(ckpt.model.encoder.parameters(), lr=0.1)
@@ -406,7 +406,7 @@ def test_fast_path_elu_alpha_and_caller_arrays_untouched(tmp_path: Path) -> None
         before = obs.copy()
         assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
         np.testing.assert_array_equal(obs, before)
-    assert enc._numpy_layers is not None
+    assert enc._numpy_mlp is not None
 
 
 def test_fast_path_sees_replaced_parameters_and_memory(tmp_path: Path) -> None:
@@ -426,7 +426,7 @@ def test_fast_path_sees_replaced_parameters_and_memory(tmp_path: Path) -> None:
     elu = ckpt.model.encoder[1]
     ckpt.model.encoder[1] = torch.nn.Tanh()
     assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
-    assert enc._numpy_layers is None
+    assert enc._numpy_mlp is None
     ckpt.model.encoder[1] = elu  # and back: the numpy path again
     assert_latent_close(enc(obs), torch_latent(ckpt.model, obs))
-    assert enc._numpy_layers is not None
+    assert enc._numpy_mlp is not None

@@ -26,8 +26,8 @@ from latentwrap import (
     load_checkpoint,
     make_env_from_checkpoint,
     save_checkpoint,
-    zoo,
 )
+from latentwrap.checkpoint import zoo
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = zoo.names()

@@ -24,9 +24,10 @@ from typing import Any
 
 import torch
 
+from latentwrap.layers import elu_, linear_elu_steps
 from latentwrap.model import WorldModel
 
-__all__ = ["BufferedRollout", "discounted_returns", "elu_"]
+__all__ = ["BufferedRollout", "discounted_returns"]
 
 
 def discounted_returns(
@@ -64,30 +65,13 @@ def discounted_returns(
 
 def _linear_layers(net: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tensor | None]] | None:
     """``(weight, bias)`` of an ``mlp``-built net (Linear, ELU(1), ..., Linear), else ``None``."""
-    if not isinstance(net, torch.nn.Sequential) or len(net) % 2 == 0:
+    steps = linear_elu_steps(net)
+    if steps is None or len(steps) % 2 == 0:
         return None
-    layers = []
-    for i, module in enumerate(net):
-        if i % 2 == 0:
-            if type(module) is not torch.nn.Linear:
-                return None
-            layers.append((module.weight, module.bias))
-        elif type(module) is not torch.nn.ELU or module.alpha != 1.0:
-            return None
-    return layers
-
-
-def elu_(x: torch.Tensor, scratch: torch.Tensor) -> None:
-    """ELU (alpha 1) in place, as ``relu(x) + min(exp(x) - 1, 0)`` through ``scratch``.
-
-    ``F.elu`` evaluates ``expm1``, which torch does not vectorise on the CPU; ``exp`` is, and these
-    four passes over a buffer that stays in cache cost about half of ``F.elu(x, inplace=True)`` at
-    planning sizes. The result differs from ``F.elu`` by at most 6e-8 (the rounding of
-    ``exp(x) - 1`` near 0); NaN stays NaN, ``+inf`` stays ``+inf``, ``-inf`` gives -1.
-    """
-    torch.exp(x, out=scratch)
-    scratch.sub_(1.0).clamp_(max=0.0)
-    x.clamp_(min=0.0).add_(scratch)
+    if any(isinstance(s, float) != (i % 2 == 1) or (isinstance(s, float) and s != 1.0)
+           for i, s in enumerate(steps)):
+        return None
+    return [(s.weight, s.bias) for s in steps[::2]]
 
 
 class BufferedRollout:

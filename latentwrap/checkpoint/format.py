@@ -53,22 +53,22 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from latentwrap._version import __version__
-from latentwrap.actions import require_box_actions
-from latentwrap.checkpoint_schema import (
+from latentwrap.checkpoint.schema import (
     FIX,
     FORMAT_VERSION,
     STORAGE_DTYPES,
+    check_config,
     check_digest,
     check_header,
     check_values,
     digest,
-    validate_config,
 )
+from latentwrap.checkpoint.zoo import resolve_name
 from latentwrap.device import resolve_device
 from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
-from latentwrap.observation import ObservationSpec
-from latentwrap.zoo import resolve_name
+from latentwrap.observation.spec import ObservationSpec
+from latentwrap.validation import check_box_actions
 
 __all__ = [
     "Checkpoint", "CheckpointError", "FORMAT_VERSION", "checkpoint_config", "load_checkpoint",
@@ -171,7 +171,7 @@ def checkpoint_config(
     Raises:
         TypeError: For a non-Box action space.
     """
-    require_box_actions(action_space, "checkpoint_config")
+    check_box_actions(action_space, "checkpoint_config")
     spec = (
         observation_space
         if isinstance(observation_space, ObservationSpec)
@@ -248,7 +248,7 @@ def save_checkpoint(
         ValueError: For another ``storage_dtype``, or a checkpoint that would not load (a
             config field out of range, extra tensors of the wrong shape); nothing is written.
     """
-    require_box_actions(action_space, "save_checkpoint")
+    check_box_actions(action_space, "save_checkpoint")
     config = checkpoint_config(
         model, observation_space=observation_space, action_space=action_space, env_id=env_id,
         action_repeat=action_repeat, env_kwargs=env_kwargs, pixels=pixels, env_steps=env_steps,
@@ -292,7 +292,7 @@ def _write(
     header = {k: (_DTYPE_CODES.get(v.dtype, str(v.dtype)), tuple(v.shape))
               for k, v in all_tensors.items()}
     try:
-        validate_config(config, file)
+        check_config(config, file)
         check_header(header, config, file)
     except CheckpointError as exc:
         problem = str(exc).replace(f"; {FIX}", "")  # the load-time advice does not apply here
@@ -348,7 +348,7 @@ def load_checkpoint(
         The model (in eval mode), the config and any extra tensors.
 
     Nothing is allocated, and no module built, until the config and the tensors' shapes and
-    dtypes in the file's header have passed :mod:`latentwrap.checkpoint_schema` (listed in
+    dtypes in the file's header have passed :mod:`latentwrap.checkpoint.schema` (listed in
     ``docs/validation.md``). Loading leaves torch's global RNG as it was and gives a float32
     model whatever torch's default dtype is.
 
@@ -379,7 +379,7 @@ def load_checkpoint(
     except (json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
         raise CheckpointError(f"the config in {file} is not valid JSON: {exc}") from exc
     # Everything is checked against the header before a tensor is read or a module allocated.
-    validate_config(config, file)
+    check_config(config, file)
     meta_model = check_header(header, config, file)
     tensors = _read(file, lambda f: {k: f.get_tensor(k) for k in f.keys()})
     check_values(tensors, file)

@@ -1,6 +1,6 @@
 """The MPPI planner's settings: their checks, the memory a plan needs, and the named presets.
 
-:func:`check_settings` validates every number and flag :class:`~latentwrap.mppi.MPPIController`
+:func:`check_settings` checks every number and flag :class:`~latentwrap.planner.MPPIController`
 takes; :func:`check_memory` refuses sizes whose planner state cannot fit where it would be
 allocated, before any of it is; :data:`PRESETS` names settings by what they cost.
 

@@ -6,8 +6,8 @@ a zoo name works too, from any working directory and in any install (editable or
 existing path always wins over a name, so a local directory called ``cartpole-swingup`` is loaded
 as that directory.
 
-The files live in ``latentwrap/latents/``: one ``<name>.safetensors`` per latent (bf16 storage)
-and ``index.json``, which records each file's SHA-256 and the figures on its card
+The files live in ``latentwrap/checkpoint/latents/``: one ``<name>.safetensors`` per latent
+(bf16 storage) and ``index.json``, which records each file's SHA-256 and the figures on its card
 (``docs/zoo/<name>.md``). A file that is missing or does not match its hash raises
 :class:`~latentwrap.CheckpointError` naming the file and how to reinstall.
 

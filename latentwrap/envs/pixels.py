@@ -6,11 +6,11 @@ order, padded at reset by repeating the reset frame. This is exactly how
 :class:`pretrain.buffer.ReplayBuffer` with ``frame_stack=k`` rebuilds stacks from single frames
 (frames ``t-k+1 .. t`` concatenated on axis 0, padded with the episode's first frame), so a
 trainer pushes only the newest frame ``obs[-3:]`` of each observation into the buffer.
-The GL set-up rendering needs lives in :mod:`latentwrap.rendering`.
+The GL set-up rendering needs lives in :mod:`latentwrap.envs.rendering`.
 
 Example:
     >>> import gymnasium as gym
-    >>> env = FrameStack(gym.make("Pendulum-v1"), 2)
+    >>> env = ConcatFrameStack(gym.make("Pendulum-v1"), 2)
     >>> obs, _ = env.reset(seed=0)
     >>> obs.shape
     (6,)
@@ -28,9 +28,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType, ObsType
 
-from latentwrap.actions import ActionRepeat
-from latentwrap.extras import DMC_PREFIX, require_dmc
-from latentwrap.rendering import (
+from latentwrap.envs.action_repeat import CountedRepeatAction
+from latentwrap.envs.dmc import DMC_PREFIX, require_dmc
+from latentwrap.envs.rendering import (
     NO_RENDERER,
     gl_backend,
     prepare_rendering,
@@ -39,8 +39,8 @@ from latentwrap.rendering import (
 from latentwrap.validation import check_int
 
 __all__ = [
-    "FrameStack",
-    "PixelObservation",
+    "ConcatFrameStack",
+    "ResizedRenderObservation",
     "make_pixel_env",
     "resize_frame",
 ]
@@ -99,14 +99,17 @@ def _render_size(env: gym.Env) -> tuple[int, int] | None:
     return None
 
 
-class PixelObservation(
+class ResizedRenderObservation(
     gym.ObservationWrapper[np.ndarray, ActType, ObsType], gym.utils.RecordConstructorArgs
 ):
     """Replaces the observation by the rendered RGB frame, channels first: ``Box(0, 255,
     (3, H, W), uint8)``.
 
     The env must have been made with ``render_mode="rgb_array"``. Frames that are not
-    ``(height, width)`` are area-resized (:func:`resize_frame`).
+    ``(height, width)`` are area-resized (:func:`resize_frame`). Where
+    ``gymnasium.wrappers.AddRenderObservation(env, render_only=True)`` passes the frame on as
+    rendered, ``(H, W, 3)``, this wrapper resizes it and puts the channels first, as the
+    model's CNN takes it.
 
     Args:
         env: An env with ``render_mode == "rgb_array"``.
@@ -121,7 +124,7 @@ class PixelObservation(
     Example:
         >>> import gymnasium as gym
         >>> raw = gym.make("InvertedPendulum-v5", render_mode="rgb_array")  # doctest: +SKIP
-        >>> env = PixelObservation(raw, size=16)  # doctest: +SKIP
+        >>> env = ResizedRenderObservation(raw, size=16)  # doctest: +SKIP
         >>> obs, _ = env.reset(seed=0)  # doctest: +SKIP
         >>> obs.shape, obs.dtype  # doctest: +SKIP
         ((3, 16, 16), dtype('uint8'))
@@ -132,9 +135,9 @@ class PixelObservation(
     ) -> None:
         if env.render_mode != "rgb_array":
             raise ValueError(
-                f"PixelObservation needs an env made with render_mode='rgb_array', got "
+                f"ResizedRenderObservation needs an env made with render_mode='rgb_array', got "
                 f"render_mode={env.render_mode!r}; use gymnasium.make(id, render_mode='rgb_array')"
-                " or latentwrap.pixels.make_pixel_env"
+                " or latentwrap.envs.pixels.make_pixel_env"
             )
         if size is None:
             shape = _render_size(env)
@@ -164,7 +167,7 @@ class PixelObservation(
         return np.ascontiguousarray(frame.transpose(2, 0, 1))
 
 
-class FrameStack(
+class ConcatFrameStack(
     gym.Wrapper[np.ndarray, ActType, np.ndarray, ActType], gym.utils.RecordConstructorArgs
 ):
     """Concatenates the last ``k`` observations on axis 0, the newest LAST; reset pads by
@@ -183,7 +186,7 @@ class FrameStack(
 
     Example:
         >>> import gymnasium as gym
-        >>> env = FrameStack(gym.make("Pendulum-v1"), 3)
+        >>> env = ConcatFrameStack(gym.make("Pendulum-v1"), 3)
         >>> obs, _ = env.reset(seed=0)
         >>> bool((obs[:3] == obs[6:]).all())  # padded with the reset observation
         True
@@ -196,9 +199,10 @@ class FrameStack(
         k = check_int("k", k, minimum=1, expected=_POSITIVE)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Box):
-            raise TypeError(f"FrameStack needs a Box observation space, got {space}")
+            raise TypeError(f"ConcatFrameStack needs a Box observation space, got {space}")
         if len(space.shape) == 0:
-            raise ValueError("FrameStack concatenates on axis 0; the observation space is 0-d")
+            raise ValueError(
+                "ConcatFrameStack concatenates on axis 0; the observation space is 0-d")
         gym.utils.RecordConstructorArgs.__init__(self, k=k)
         gym.Wrapper.__init__(self, env)
         self.k = k
@@ -243,12 +247,12 @@ def make_pixel_env(
     ``size`` (pass its own camera arguments in ``kwargs``).
 
     Before the first env exists this imports torch's compiler stack and picks the GL backend
-    (:func:`latentwrap.rendering.prepare_rendering`).
+    (:func:`latentwrap.envs.rendering.prepare_rendering`).
 
-    The wrappers, inside out: ``ActionRepeat`` (when ``action_repeat > 1``), then
-    :class:`PixelObservation`, then :class:`FrameStack`: only the last frame of each repeated
-    action is rendered, and the stack holds frames one AGENT step apart, as the replay buffer's
-    stacks do. Do not wrap the result in another ``ActionRepeat``.
+    The wrappers, inside out: ``CountedRepeatAction`` (when ``action_repeat > 1``), then
+    :class:`ResizedRenderObservation`, then :class:`ConcatFrameStack`: only the last frame of each
+    repeated action is rendered, and the stack holds frames one AGENT step apart, as the replay
+    buffer's stacks do. Do not wrap the result in another ``CountedRepeatAction``.
 
     Args:
         env_id: A Gymnasium id; ``dm_control/<domain>-<task>-v0`` for DMC.
@@ -312,9 +316,9 @@ def make_pixel_env(
         env = gym.make(env_id, render_mode="rgb_array", **kwargs)
     try:
         if action_repeat > 1:
-            env = ActionRepeat(env, action_repeat)
-        env = PixelObservation(env, size=size)
-        return FrameStack(env, frame_stack)
+            env = CountedRepeatAction(env, action_repeat)
+        env = ResizedRenderObservation(env, size=size)
+        return ConcatFrameStack(env, frame_stack)
     except (TypeError, ValueError):
         env.close()
         raise

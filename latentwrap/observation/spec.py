@@ -3,7 +3,7 @@ order) and how a raw env observation is flattened to it.
 
 Example:
     >>> import gymnasium as gym
-    >>> from latentwrap.observation import ObservationSpec
+    >>> from latentwrap.observation.spec import ObservationSpec
     >>> space = gym.spaces.Dict({"b": gym.spaces.Box(-1, 1, (2,)), "a": gym.spaces.Box(-1, 1, ())})
     >>> spec = ObservationSpec.from_space(space)
     >>> spec.keys, spec.shape
@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.core import ActType
 
-from latentwrap.observation_checks import batch_of, check_kind, entries, entry_array, fits
+from latentwrap.observation.checks import batch_of, check_kind, entries, entry_array, fits
 
 __all__ = ["ObservationSpec", "ScalarEntriesAsVectors", "check_observation",
            "check_observation_layout"]
@@ -313,7 +313,7 @@ class ScalarEntriesAsVectors(
     Example:
         >>> from collections import OrderedDict
         >>> from gymnasium.spaces import Box, Dict
-        >>> from latentwrap.observation import ScalarEntriesAsVectors
+        >>> from latentwrap.observation.spec import ScalarEntriesAsVectors
         >>> space = Dict(OrderedDict(height=Box(-1, 1, ()), speed=Box(-1, 1, (2,))))
         >>> ScalarEntriesAsVectors.reshape_space(space)["height"].shape
         (1,)

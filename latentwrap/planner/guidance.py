@@ -20,7 +20,7 @@ from typing import Protocol
 
 import torch
 
-from latentwrap.checkpoint import Checkpoint
+from latentwrap.checkpoint.format import Checkpoint
 from latentwrap.model import WorldModel
 from latentwrap.policy import load_policy
 

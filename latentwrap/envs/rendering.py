@@ -27,7 +27,7 @@ import subprocess
 import sys
 import warnings
 
-from latentwrap.extras import DMC_PREFIX
+from latentwrap.envs.dmc import DMC_PREFIX
 
 __all__ = [
     "GL_BACKENDS",
@@ -102,7 +102,7 @@ def preload_torch_compiler() -> None:
             "OpenGL was loaded before latentwrap could import triton; with a CUDA build of torch "
             "the first optimizer step may then segfault. Create pixel/dm_control envs through "
             "latentwrap before importing dm_control, shimmy or PyOpenGL yourself, or call "
-            "latentwrap.rendering.preload_torch_compiler() first.",
+            "latentwrap.envs.rendering.preload_torch_compiler() first.",
             RuntimeWarning, stacklevel=2,
         )
         return

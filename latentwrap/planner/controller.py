@@ -7,7 +7,7 @@ softmax-weight them, refit mean and std. Every env of a batch is planned in the 
 Example:
     >>> import tempfile, gymnasium as gym
     >>> from latentwrap import WorldModel, save_checkpoint
-    >>> from latentwrap.mppi import MPPIController
+    >>> from latentwrap.planner.controller import MPPIController
     >>> env = gym.make("Pendulum-v1")
     >>> model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
     >>> with tempfile.TemporaryDirectory() as d:
@@ -31,14 +31,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from latentwrap.actions import recorded_action_bounds
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
+from latentwrap.checkpoint.schema import check_action_bounds
 from latentwrap.encoder import LatentEncoder
-from latentwrap.guidance import PolicyGuidance
-from latentwrap.planner_settings import check_memory, check_settings, preset_settings
-from latentwrap.rollout import BufferedRollout, discounted_returns
-from latentwrap.sampling import ActionSampler, EliteMemory
-from latentwrap.sampling import refit as _refit
+from latentwrap.planner.guidance import PolicyGuidance
+from latentwrap.planner.rollout import BufferedRollout, discounted_returns
+from latentwrap.planner.sampling import ActionSampler, EliteMemory
+from latentwrap.planner.sampling import refit as _refit
+from latentwrap.planner.settings import check_memory, check_settings, preset_settings
 from latentwrap.validation import check_bool, check_int
 
 __all__ = ["MPPIController"]
@@ -54,41 +54,15 @@ def _as_checkpoint(ckpt: Any) -> Checkpoint:
 class MPPIController:
     """Model predictive path integral (MPPI) control in a TCRL checkpoint's latent space.
 
-    The world model predicts steps at the checkpoint's action repeat, so act in an env built by
-    ``latentwrap.make_env_from_checkpoint(ckpt)``, which applies that repeat: one :meth:`act` is
-    one model step.
-
-    Per plan, for every env of the batch at once: encode the observation, start from the previous
-    plan's mean shifted by one step (``reuse``; zeros at an episode's first step) and
-    ``std = max_std``, then ``iterations`` times: sample ``population`` sequences
-    ``clamp(mean + std * noise, -1, 1)``, roll the latent model out, score each by its
-    ``gamma``-discounted predicted rewards, keep the ``elites`` best, weight them by
-    ``softmax(temperature * (G - max G))``, and refit ``mean``/``std`` to the weighted elites
-    (``std`` clamped to ``[min_std, max_std]``, ``mean`` blended with ``momentum``). The action is
-    the first step of one elite drawn by weight, rescaled from ``[-1, 1]`` to the env's bounds.
-
-    A non-finite predicted return scores ``-inf``, so a NaN from the model never becomes an action;
-    if every elite of an env is non-finite, that env gets its (finite) plan mean and a
-    ``RuntimeWarning`` is issued once.
-
-    Policy guidance (the paper's TCRL-mppi ablation): with ``policy_guidance=True``,
-    ``policy_fraction`` (5%) more trajectories than ``population`` (at least 1) are drawn from
-    ``actor`` rolled through the latent model with noise of std ``min_std``, and every score adds
-    ``gamma**horizon * min(q1, q2)(z_H, actor(z_H))``.
-
-    Cheaper plans (iCEM, Pinneri et al., 2020), all off by default: ``noise_beta > 0`` samples
-    temporally correlated noise with spectrum ``1 / f**noise_beta`` along the horizon (each step
-    still of variance 1; see :func:`latentwrap.sampling.coloured_noise`), and ``keep_elites``
-    puts that fraction of each iteration's elites, best first, in place of as many fresh samples
-    in the next iteration, and (with ``reuse``) shifted one step into the next plan's first
-    iteration. Together with a smaller ``population`` and fewer ``iterations`` they make
-    :meth:`from_preset`'s ``"fast"`` and ``"realtime"`` settings.
-
-    A batch of observations (from a vector env) is planned in one pass, with one warm start per
-    env; :meth:`predict` clears each env's at its ``episode_start``, and a change in the number of
-    observations between calls restarts every env's. The model is read at each plan, never
-    copied, so a model still being trained can be planned with. All sampling uses one
-    ``torch.Generator`` seeded by ``seed``: the same seed gives the same actions.
+    Each :meth:`act` encodes the observation, samples ``population`` action sequences around the
+    previous plan, rolls them out through the latent model, scores them by their discounted
+    predicted rewards and refits the plan to the ``elites`` best, ``iterations`` times; the
+    action is the first step of one elite, drawn by its softmax weight. One act is one model
+    step, so act in ``latentwrap.make_env_from_checkpoint(ckpt)``, which applies the
+    checkpoint's action repeat. A batch of observations (a vector env) is planned in one pass;
+    non-finite predicted returns never become actions. The full procedure, policy guidance
+    (the paper's TCRL-mppi) and the iCEM options are described in ``docs/planning.md``;
+    :meth:`from_preset` picks sizes for a budget.
 
     Args:
         ckpt: Checkpoint path or loaded :class:`~latentwrap.checkpoint.Checkpoint`.
@@ -111,9 +85,9 @@ class MPPIController:
             into the next iteration and plan, in ``[0, 1]``; 0 keeps none.
         policy_fraction: Policy samples per ``population`` sample with ``policy_guidance``, in
             ``(0, 1]``.
-        actor: An :class:`~latentwrap.guidance.ActorFn`, ``z -> action`` in ``[-1, 1]``
+        actor: An :class:`~latentwrap.planner.guidance.ActorFn`, ``z -> action`` in ``[-1, 1]``
             (needs ``policy_guidance``); ``None`` uses the checkpoint's DDPG actor.
-        critic: A :class:`~latentwrap.guidance.CriticFn`, ``(z, a) -> (q1, q2)`` (needs
+        critic: A :class:`~latentwrap.planner.guidance.CriticFn`, ``(z, a) -> (q1, q2)`` (needs
             ``policy_guidance``); ``None`` uses the checkpoint's DDPG critic.
         device: ``"auto"`` picks CUDA when present, else CPU.
         seed: Seed of the sampling generator; ``None`` draws a random one.
@@ -188,7 +162,7 @@ class MPPIController:
 
         # Checkpoint, encoder, action bounds.
         self.checkpoint = _as_checkpoint(ckpt)
-        self.action_low, self.action_high = recorded_action_bounds(
+        self.action_low, self.action_high = check_action_bounds(
             self.checkpoint.config.get("action_space"), self.checkpoint.model.action_dim,
             "MPPIController",
         )
@@ -230,12 +204,12 @@ class MPPIController:
         ``"paper"`` is the constructor's defaults (horizon 12, 512 x 64 x 6, white noise, no
         guidance). ``"fast"`` (128 x 16 x 3, ``noise_beta=2``, ``keep_elites=0.3``) evaluates 8x
         fewer model steps per action, guided where the checkpoint holds an actor and critic.
-        ``"realtime"`` is sized for 50 plans a second at one CPU thread, and sized for the
+        ``"realtime"`` aims at 20 ms or less per action at one CPU thread, and is sized for the
         checkpoint in hand: with a DDPG actor and critic, 6 steps of 16 sampled and 16
         actor-proposed sequences in one iteration, valued at the horizon by the critic; without
         them (a ``--mode dynamics`` checkpoint, or ``policy_guidance=False``), 12 steps of 32
         smooth sequences refitted twice, keeping the best elites. The sizes are
-        :data:`latentwrap.planner_settings.PRESETS` and ``UNGUIDED_PRESETS``; their latency and
+        :data:`latentwrap.planner.settings.PRESETS` and ``UNGUIDED_PRESETS``; their latency and
         return per checkpoint, beside the checkpoint's own actor: ``docs/planning.md``.
 
         Args:

@@ -1,14 +1,14 @@
 """Building envs as a checkpoint was trained on them: the id, the action repeat, pixel
 observations, and the rebuild-from-checkpoint path that users and the pipeline share.
 
-Observation specs live in :mod:`latentwrap.observation`, action checks and the action repeat in
-:mod:`latentwrap.actions`, pixel wrappers in :mod:`latentwrap.pixels`; this module puts them
-together.
+Observation specs live in :mod:`latentwrap.observation`, the action repeat in
+:mod:`latentwrap.envs.action_repeat`, pixel wrappers in :mod:`latentwrap.envs.pixels`; this module
+puts them together.
 
 Example:
     >>> env = make_env("Pendulum-v1", action_repeat=2)
     >>> type(env).__name__, env.repeat
-    ('ActionRepeat', 2)
+    ('CountedRepeatAction', 2)
 """
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ from typing import Any
 
 import gymnasium as gym
 
-from latentwrap.actions import ActionRepeat, require_box_actions
-from latentwrap.checkpoint import Checkpoint, load_checkpoint
-from latentwrap.extras import require_dmc
-from latentwrap.pixels import make_pixel_env
-from latentwrap.rendering import register_dm_control
+from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
+from latentwrap.envs.action_repeat import CountedRepeatAction
+from latentwrap.envs.dmc import require_dmc
+from latentwrap.envs.pixels import make_pixel_env
+from latentwrap.envs.rendering import register_dm_control
+from latentwrap.validation import check_box_actions, check_int
 
 __all__ = ["make_env", "make_env_from_checkpoint"]
 
@@ -39,7 +40,7 @@ def make_env(
 
     ``dm_control/<domain>-<task>-v0`` ids are registered through shimmy on demand; they need
     the ``dmc`` extra (``pip install 'latentwrap[dmc]'``; on Python 3.13 the uv command that
-    :func:`latentwrap.extras.dmc_install_command` gives).
+    :func:`latentwrap.envs.dmc.dmc_install_command` gives).
 
     Args:
         env_id: Any registered Gymnasium id with a Box action space.
@@ -58,18 +59,20 @@ def make_env(
     """
     require_dmc(env_id)  # before any rendering set-up, which would probe dm_control
     register_dm_control(env_id)
+    action_repeat = check_int("action_repeat", action_repeat, minimum=1,
+                              expected="an integer >= 1")
     if pixels:
         # the repeat goes under the pixel wrappers: one render per agent step, and stacked
         # frames one agent step apart, as the replay buffer stacks them
         return make_pixel_env(env_id, action_repeat=action_repeat, **pixels, **kwargs)
     env = gym.make(env_id, **kwargs)
     try:
-        require_box_actions(env.action_space, f"env {env_id!r}")
+        check_box_actions(env.action_space, f"env {env_id!r}")
     except (TypeError, ValueError):
         env.close()
         raise
     if action_repeat != 1:
-        env = ActionRepeat(env, action_repeat)
+        env = CountedRepeatAction(env, action_repeat)
     return env
 
 

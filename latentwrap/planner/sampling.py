@@ -184,7 +184,7 @@ def refit(
         std: ``(N, H, A)`` current std, replaced in place by the weighted std, clamped.
         elite_actions: ``(N, K, H, A)``.
         elite_returns: ``(N, K)``; non-finite entries must already be ``-inf``.
-        temperature, momentum, min_std, max_std: As for :class:`~latentwrap.mppi.MPPIController`.
+        temperature, momentum, min_std, max_std: As for :class:`~latentwrap.planner.MPPIController`.
 
     Returns:
         ``(weights, ok)``: the normalised ``(N, K)`` weights and an ``(N,)`` mask of the envs that

@@ -1,7 +1,7 @@
 """What a checkpoint must hold before anything is built from it: the config's fields, the stored
 tensors' names, shapes and dtypes, their values, and the optional digest over all of them.
 
-:func:`latentwrap.load_checkpoint` runs these checks in order: :func:`validate_config` on the
+:func:`latentwrap.load_checkpoint` runs these checks in order: :func:`check_config` on the
 JSON config, :func:`check_header` on the tensor shapes and dtypes read from the safetensors
 header (nothing is allocated until both pass; the expected shapes come from a world model built
 on the ``meta`` device, which holds no memory), then :func:`check_values` and
@@ -12,15 +12,15 @@ expected. ``docs/validation.md`` lists what is checked and what is accepted as w
 Example:
     >>> import tempfile, gymnasium as gym
     >>> from latentwrap import WorldModel
-    >>> from latentwrap.checkpoint import checkpoint_config
+    >>> from latentwrap.checkpoint.format import checkpoint_config
     >>> model = WorldModel((3,), 1, latent_dim=8, hidden_dims=(16,))
     >>> env = gym.make("Pendulum-v1")
     >>> config = checkpoint_config(model, observation_space=env.observation_space,
     ...                            action_space=env.action_space)
-    >>> validate_config(config, "demo.safetensors")
+    >>> check_config(config, "demo.safetensors")
     >>> config["model"]["hidden_dims"] = 16
     >>> try:
-    ...     validate_config(config, "demo.safetensors")
+    ...     check_config(config, "demo.safetensors")
     ... except CheckpointError as exc:
     ...     print(str(exc).split("invalid: ")[1].split(";")[0])
     model.hidden_dims must be a list of ints from 1 to 2147483647, got int 16
@@ -35,16 +35,17 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
 from latentwrap._version import __version__
 from latentwrap.errors import CheckpointError
 from latentwrap.model import WorldModel
-from latentwrap.validation import FLOAT32_MAX
+from latentwrap.validation import FLOAT32_MAX, check_box_actions
 
 __all__ = ["FORMAT_VERSION", "STORAGE_DTYPES", "check_digest", "check_header", "check_values",
-           "digest", "policy_shapes", "validate_config"]
+           "digest", "policy_shapes", "check_config"]
 
 FORMAT_VERSION = 1
 STORAGE_DTYPES = ("float32", "bfloat16")
@@ -124,7 +125,7 @@ class _Config:
             raise self.fail(field, "a non-empty string" + (" or null" if null else ""), value)
 
 
-def validate_config(config: Any, file: str | os.PathLike) -> None:
+def check_config(config: Any, file: str | os.PathLike) -> None:
     """Checks every field of a checkpoint config: type, range and consistency between fields.
 
     Args:
@@ -256,6 +257,49 @@ def _action_space(c: _Config, space: Any, action_dim: int) -> None:
             f"action_space.high {bounds['high']}; {FIX}")
 
 
+def check_action_bounds(
+    recorded: Any, action_dim: int, what: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The env's action bounds as a checkpoint records them, checked: a finite Box of the model's
+    size.
+
+    Args:
+        recorded: The checkpoint config's ``action_space`` entry.
+        action_dim: The model's action size.
+        what: Who needs the bounds, for the messages.
+
+    Returns:
+        ``(low, high)``, float32 arrays of shape ``(action_dim,)``.
+
+    Raises:
+        ValueError: If the record is not a Box, its bounds are not finite, do not have the model's
+            size, or have ``low > high``.
+    """
+    if (
+        not isinstance(recorded, Mapping)
+        or recorded.get("type", "Box") != "Box"
+        or "low" not in recorded
+        or "high" not in recorded
+    ):
+        raise ValueError(
+            f"{what} needs a continuous Box action space, but the checkpoint records "
+            f"{recorded!r}; it samples continuous actions, so retrain on an env with a Box action "
+            "space"
+        )
+    low = np.asarray(recorded["low"], dtype=np.float64)
+    high = np.asarray(recorded["high"], dtype=np.float64)
+    expected = (action_dim,)
+    if low.shape != expected or high.shape != expected:
+        raise ValueError(
+            f"the checkpoint's action bounds have shapes {low.shape} and {high.shape}, but its "
+            f"model acts in {expected}; the checkpoint is inconsistent, re-save it"
+        )
+    if np.any(low > high):
+        raise ValueError(f"the checkpoint's action bounds have low > high: low={low} high={high}")
+    check_box_actions(gym.spaces.Box(low, high, dtype=np.float64), what)
+    return low.astype(np.float32), high.astype(np.float32)
+
+
 def _pixels(c: _Config, pixels: Any, obs_shape: list[int]) -> None:
     pixels = c.mapping("pixels", pixels, tuple(_PIXEL_DEFAULTS))
     if not pixels:
@@ -286,7 +330,7 @@ def check_header(header: Header, config: Mapping[str, Any],
 
     Args:
         header: Each tensor's dtype code and shape.
-        config: A config that passed :func:`validate_config`.
+        config: A config that passed :func:`check_config`.
         file: The checkpoint, for the messages.
 
     Returns:

@@ -35,7 +35,7 @@ DMC_INSTALL = "pip install 'latentwrap[dmc]'"
 DMC_REQUIREMENTS = ("dm-control>=1.0.21", "mujoco>=3.2", "shimmy[dm-control]>=2.0")
 """The ``dmc`` extra's requirements, as pyproject.toml declares them."""
 
-DMC_OVERRIDES = Path(__file__).with_name("dmc_overrides.txt")
+DMC_OVERRIDES = Path(__file__).resolve().parents[1] / "dmc_overrides.txt"
 """uv's overrides file for the ``dmc`` extra: it drops labmaze on Python 3.13 and newer."""
 
 DMC_HINT = "install the dmc extra"
@@ -78,7 +78,7 @@ def missing_dmc(env_id: str) -> list[str]:
     """The distributions that a ``dm_control/`` id needs and that are not installed.
 
     Only looks them up (importing them waits until the GL backend is chosen, see
-    :mod:`latentwrap.rendering`).
+    :mod:`latentwrap.envs.rendering`).
 
     Args:
         env_id: A Gymnasium id.
