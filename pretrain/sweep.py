@@ -169,7 +169,7 @@ def parse_args(argv: Sequence[str] | None = None) -> SweepOptions | Path:
         >>> opts.run_argv(opts.runs()[0])[:4]
         ['--steps', '1e3', '--set', 'batch_size=32']
     """
-    from pretrain.__main__ import parse_args as pipeline_args
+    from pretrain.cli import parse_args as pipeline_args
 
     p = _parser()
     args, rest = p.parse_known_args(argv)

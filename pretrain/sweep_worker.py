@@ -78,8 +78,8 @@ def _train(argv: list[str], threads: int) -> dict[str, Any]:
     torch.set_num_threads(threads)
     # No shimmy import here: it would load dm_control's renderer before the pipeline picks the GL
     # backend; make_env registers the dm_control/ ids after that choice.
-    from pretrain.__main__ import parse_args as pipeline_args
     from pretrain.agent import NonFiniteLossError
+    from pretrain.cli import parse_args as pipeline_args
     from pretrain.trainer import EPISODES_FILE, EVAL_FILE, LOSSES_FILE, RESUME_FILE, Trainer
 
     out = Path(argv[argv.index("--out") + 1])

@@ -21,7 +21,8 @@ import torch
 
 from conftest import NaNRewardEnv
 from latentwrap import load_checkpoint
-from pretrain.__main__ import field_docs, main, parse_args
+from pretrain.__main__ import main
+from pretrain.cli import field_docs, parse_args
 from pretrain.config import Config
 from pretrain.resume import load_state
 from pretrain.trainer import RESUME_FILE, Trainer
@@ -317,7 +318,7 @@ def test_resuming_a_run_from_before_new_evaluation_starts_keeps_its_fixed_starts
 # ------------------------------------------------------------------ bad input: one error line
 def assert_one_error_line(capsys: pytest.CaptureFixture, argv: list[str], pattern: str) -> None:
     """``argv`` is refused before anything is built: exit 2, one ``error:`` line naming it."""
-    from pretrain.__main__ import checked_args
+    from pretrain.cli import checked_args
 
     with pytest.raises(SystemExit) as exc:
         checked_args(argv)

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pretrain.__main__ import checked_args
+from pretrain.cli import checked_args
 from pretrain.config import Config
 
 FIELDS = [f.name for f in dataclasses.fields(Config) if f.name not in ("env", "out", "pixels")]

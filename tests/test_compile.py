@@ -15,9 +15,9 @@ from typing import Any
 import pytest
 import torch
 
-from pretrain.__main__ import parse_args
 from pretrain.agent import Agent, NonFiniteLossError
 from pretrain.buffer import Batch
+from pretrain.cli import parse_args
 from pretrain.compiled import COMPILE_WARNING, CompiledLosses
 
 torch.set_num_threads(1)

@@ -123,7 +123,7 @@ def test_explicit_steps_win_over_the_preset() -> None:
     (["--env", "dm_control/dog-run-v0", "--set", "steps=3000"], 3_000),
 ])
 def test_command_line_steps_default_by_preset(argv: list[str], steps: int) -> None:
-    from pretrain.__main__ import parse_args
+    from pretrain.cli import parse_args
 
     cfg, _, _ = parse_args(argv)
     assert cfg.resolved().steps == steps

@@ -15,9 +15,9 @@ from torch import nn
 
 from latentwrap.model import WorldModel, mlp, shared_input_mlps
 from latentwrap.policy import Critic
-from pretrain.__main__ import parse_args
 from pretrain.agent import Agent
 from pretrain.buffer import Batch, ReplayBuffer
+from pretrain.cli import parse_args
 from pretrain.trainer import Trainer
 
 torch.set_num_threads(1)

@@ -20,9 +20,9 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 import pretrain.precision as precision
 from latentwrap import load_checkpoint
-from pretrain.__main__ import parse_args
 from pretrain.agent import Agent, NonFiniteLossError
 from pretrain.buffer import Batch
+from pretrain.cli import parse_args
 from pretrain.config import Config
 from pretrain.metrics import LOSSES, LazyMetrics, lazy_by_default, read_back
 from pretrain.precision import bf16_warning, cpu_flags, native_bf16

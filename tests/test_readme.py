@@ -157,7 +157,7 @@ def test_readme_shows_pretrain_commands() -> None:
 
 @pytest.mark.parametrize("command", _pretrain_commands())
 def test_readme_pretrain_command_parses(command: str) -> None:
-    from pretrain.__main__ import parse_args
+    from pretrain.cli import parse_args
 
     cfg, _, _ = parse_args(shlex.split(command)[3:])
     args = shlex.split(command)

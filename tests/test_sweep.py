@@ -201,7 +201,7 @@ def test_the_pipeline_options_are_checked_and_per_run_ones_refused(tmp_path: Pat
 
 
 def parse_args_pipeline(argv: list[str]) -> Config:
-    from pretrain.__main__ import parse_args as pipeline_args
+    from pretrain.cli import parse_args as pipeline_args
 
     return pipeline_args(argv)[0]
 
