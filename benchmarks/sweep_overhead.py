@@ -4,7 +4,7 @@
     python benchmarks/sweep_overhead.py --runs 10 100 --nodes 4 --poll 10 0.001 --repeat 5
 
 Starts a Ray cluster of ``--nodes`` one-CPU nodes on this machine
-(:func:`pretrain.sweep_cluster.local_cluster`, all on 127.0.0.1), connects to it once, then for
+(:func:`pretrain.sweep.cluster.local_cluster`, all on 127.0.0.1), connects to it once, then for
 each count of runs times :func:`pretrain.sweep.run_sweep` over two tasks with half the seeds each.
 Each run's worker does what a real one does before and after training (it finds the sweep's
 marker, writes its ``workers/*.json`` record, returns an outcome) but trains nothing: it writes
@@ -65,7 +65,7 @@ def cpu_flags() -> str:
 def timed_sweep(runs: int, poll: float, root: Path) -> tuple[float, float, float, int]:
     """Wall time of one stub sweep of ``runs`` runs, the summary's share of it, the time of one
     progress refresh over its finished runs (all seconds), and the runs done."""
-    from pretrain import sweep
+    from pretrain.sweep import runner as sweep  # the module run_sweep looks summarize up in
 
     summary_s = 0.0
     summarize = sweep.summarize
@@ -110,7 +110,7 @@ def main() -> None:
 
     import ray
 
-    from pretrain.sweep_cluster import local_cluster
+    from pretrain.sweep.cluster import local_cluster
 
     start = time.perf_counter()
     with local_cluster(nodes=args.nodes) as (cluster, _), \

@@ -2,7 +2,7 @@
 land on several nodes, a node removed with a run on it, and a sweep directory the workers cannot
 see.
 
-:func:`pretrain.sweep_cluster.local_cluster` (Ray's ``Cluster`` harness) starts a head (no CPUs,
+:func:`pretrain.sweep.cluster.local_cluster` (Ray's ``Cluster`` harness) starts a head (no CPUs,
 so that it trains nothing and is never the node removed) and two one-CPU nodes, each a raylet of
 its own, all bound to 127.0.0.1: nothing here listens on or reaches another address. Where this
 process may make mount namespaces (root, ``unshare``), a third node runs in one of its own with
@@ -26,10 +26,10 @@ from typing import Any
 
 import pytest
 
-from pretrain import sweep as sweep_module
 from pretrain.resume import load_state
 from pretrain.sweep import MARKER_PREFIX, WORKERS_DIR, Run, main, parse_args, run_sweep
-from pretrain.sweep_cluster import local_cluster
+from pretrain.sweep import runner as sweep_runner
+from pretrain.sweep.cluster import local_cluster
 from pretrain.trainer import RESUME_FILE
 
 TINY = ["--eval-every", "200", "--eval-episodes", "1", "--set", "hidden_dim=16",
@@ -154,7 +154,7 @@ def test_a_sweep_directory_the_workers_cannot_see_stops_the_sweep_naming_it(
         # the workers, looking in the sweep directory they see, do not find it there.
         return workers / f"{MARKER_PREFIX}written-on-{driver}-only"
 
-    monkeypatch.setattr(sweep_module, "_write_marker", marker_elsewhere)
+    monkeypatch.setattr(sweep_runner, "_write_marker", marker_elsewhere)
     start = time.monotonic()
     code = main(["--env", "Pendulum-v1", "--seed", "1", "2", "--steps", "200",
                  "--out", str(out), "--address", cl.address, *TINY])

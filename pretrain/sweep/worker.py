@@ -3,7 +3,8 @@
 :func:`_attempt` checks that the sweep directory is the one the launching machine wrote (its
 marker is there), records the attempt in ``OUT/workers/<task>-seed-<S>.json`` (host, Ray node,
 process id) and calls the trainer, :func:`_train` (the pipeline) unless the sweep was given
-another. Imported by name in each worker; no Ray import of its own.
+another. Ray ships both by reference: each worker imports them by name from
+``pretrain.sweep.worker`` (after the package, :mod:`pretrain.sweep`). No Ray import of its own.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ wrote into ``OUT/workers/``: a worker that cannot see it (``OUT`` not on storage
 launching machine) stops the sweep with :class:`SharedStorageError`. At the end, and with
 ``--summarize``, ``OUT/summary/`` gets one CSV per task (mean, std, min, max and n of the
 evaluation return across seeds at each evaluation step), ``summary.md`` with the same tables,
-and one learning-curve PNG per task (with matplotlib; :mod:`pretrain.sweep_summary`). Ray is
+and one learning-curve PNG per task (with matplotlib; :mod:`pretrain.sweep.summary`). Ray is
 imported only here, and only to run a sweep; see ``docs/sweeps.md``.
 """
 
@@ -45,9 +45,9 @@ from typing import Any
 
 from latentwrap.errors import SharedStorageError
 from latentwrap.extras import DMC_PREFIX
-from pretrain.sweep_summary import eval_rows as _rows
-from pretrain.sweep_summary import seed_stats, summarize
-from pretrain.sweep_worker import Train, _attempt, _train
+from pretrain.sweep.summary import eval_rows as _rows
+from pretrain.sweep.summary import seed_stats, summarize
+from pretrain.sweep.worker import Train, _attempt, _train
 
 __all__ = ["Run", "SharedStorageError", "SweepOptions", "is_finished", "main", "parse_args",
            "run_sweep", "seed_stats", "summarize", "task_dir_name"]
@@ -487,10 +487,3 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{len(failed)} failed" + "".join(f"\n  failed: {run.name} ({run.env}), see above"
                                             for run in failed))
     return 1 if failed else 0
-
-
-if __name__ == "__main__":
-    # run as pretrain.sweep, not __main__, so Ray's workers import the worker function by name
-    from pretrain import sweep
-
-    sys.exit(sweep.main())

@@ -7,7 +7,7 @@ nodes share this machine's disk, which a real cluster's need not (see ``docs/swe
 Nothing listens on or connects to any address but 127.0.0.1.
 
 Example:
-    >>> from pretrain.sweep_cluster import local_cluster
+    >>> from pretrain.sweep.cluster import local_cluster
     >>> with local_cluster(nodes=2) as (cluster, nodes):  # doctest: +SKIP
     ...     run_sweep(parse_args([..., "--address", cluster.address]))
 """
