@@ -21,8 +21,8 @@ from provenance import describe
 
 from latentwrap.pixels import gl_backend, make_pixel_env
 from pretrain.agent import Agent
-from pretrain.augment import random_shift
-from pretrain.buffer import ReplayBuffer
+from pretrain.data.augment import random_shift
+from pretrain.data.buffer import ReplayBuffer
 
 
 def render_rate(env_id: str, size: int, frames: int) -> float:

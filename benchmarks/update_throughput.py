@@ -33,8 +33,8 @@ from provenance import cpu_model, describe
 
 from latentwrap.device import resolve_device
 from pretrain.agent import Agent
-from pretrain.buffer import ReplayBuffer
 from pretrain.config import Config
+from pretrain.data.buffer import ReplayBuffer
 from pretrain.metrics import LazyMetrics, lazy_by_default
 from pretrain.precision import CPU_FLAGS_OF_INTEREST, bf16_warning, cpu_flags, native_bf16
 

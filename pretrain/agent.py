@@ -232,7 +232,7 @@ class Agent:
         """One full update from a replay batch (on the agent's device).
 
         Args:
-            batch: A :class:`~pretrain.buffer.Batch`.
+            batch: A :class:`~pretrain.data.batch.Batch`.
             std: Exploration std (the target-policy smoothing noise scale).
             generator: Source of the noise (and of the augmentation).
             lazy: Read nothing back from the device: the metrics stay 0-dim tensors (except

@@ -9,7 +9,7 @@ losses (once per 100 agent steps) go to ``OUT/losses.csv`` and every training ep
 keep.
 
 On a GPU. The replay buffer lives in host memory; each update's batch goes to the device once,
-one asynchronous copy per tensor from pinned memory (:meth:`pretrain.buffer.Batch.to`). The
+one asynchronous copy per tensor from pinned memory (:meth:`pretrain.data.batch.Batch.to`). The
 update reads nothing back from the device except for the logged one (``Config.lazy_metrics``,
 on by default for CUDA): a NaN/inf loss of an update in between is found by a device-side flag
 (:class:`pretrain.metrics.LazyMetrics`), checked at each logged update, before every evaluation
@@ -49,9 +49,9 @@ from latentwrap.device import resolve_device
 from latentwrap.envs import make_env
 from latentwrap.observation import ObservationSpec
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule
-from pretrain.augment import random_shift
-from pretrain.buffer import ReplayBuffer
 from pretrain.config import Config
+from pretrain.data.augment import random_shift
+from pretrain.data.buffer import ReplayBuffer
 from pretrain.metrics import LazyMetrics, lazy_by_default, read_back
 from pretrain.precision import bf16_warning
 from pretrain.resume import load_state, optimizer_from_tensors, optimizer_to_tensors, save_state

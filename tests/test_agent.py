@@ -11,7 +11,7 @@ from torch import nn
 
 from latentwrap.model import consistency_loss
 from pretrain.agent import Agent, NonFiniteLossError, linear_schedule, straight_through_clamp
-from pretrain.buffer import Batch
+from pretrain.data.buffer import Batch
 from pretrain.resume import optimizer_from_tensors, optimizer_to_tensors
 
 torch.set_num_threads(1)

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pretrain.augment import random_shift
+from pretrain.data.augment import random_shift
 
 torch.set_num_threads(1)
 

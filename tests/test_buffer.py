@@ -1,4 +1,5 @@
-"""Tests for pretrain.buffer on hand-made episodes whose observations encode (episode, step)."""
+"""Tests for pretrain.data.buffer on hand-made episodes whose observations encode
+(episode, step)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from pretrain.buffer import Batch, ReplayBuffer
+from pretrain.data.buffer import Batch, ReplayBuffer
 
 OBS_DIM = 2
 ACTION_DIM = 3

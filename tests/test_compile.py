@@ -16,9 +16,9 @@ import pytest
 import torch
 
 from pretrain.agent import Agent, NonFiniteLossError
-from pretrain.buffer import Batch
 from pretrain.cli import parse_args
 from pretrain.compiled import COMPILE_WARNING, CompiledLosses
+from pretrain.data.buffer import Batch
 
 torch.set_num_threads(1)
 

@@ -16,8 +16,8 @@ from torch import nn
 from latentwrap.model import WorldModel, mlp, shared_input_mlps
 from latentwrap.policy import Critic
 from pretrain.agent import Agent
-from pretrain.buffer import Batch, ReplayBuffer
 from pretrain.cli import parse_args
+from pretrain.data.buffer import Batch, ReplayBuffer
 from pretrain.trainer import Trainer
 
 torch.set_num_threads(1)

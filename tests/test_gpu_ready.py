@@ -21,9 +21,9 @@ from torch.utils._python_dispatch import TorchDispatchMode
 import pretrain.precision as precision
 from latentwrap import load_checkpoint
 from pretrain.agent import Agent, NonFiniteLossError
-from pretrain.buffer import Batch
 from pretrain.cli import parse_args
 from pretrain.config import Config
+from pretrain.data.buffer import Batch
 from pretrain.metrics import LOSSES, LazyMetrics, lazy_by_default, read_back
 from pretrain.precision import bf16_warning, cpu_flags, native_bf16
 from pretrain.trainer import LOSSES_FILE, RESUME_FILE, Trainer

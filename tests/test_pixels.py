@@ -26,7 +26,7 @@ from latentwrap.envs import make_env
 from latentwrap.extras import dmc_install_command
 from latentwrap.pixels import FrameStack, PixelObservation, make_pixel_env, resize_frame
 from latentwrap.rendering import select_gl_backend
-from pretrain.buffer import ReplayBuffer
+from pretrain.data.buffer import ReplayBuffer
 
 torch.set_num_threads(1)
 

@@ -12,11 +12,11 @@ Sampling. The start transition is drawn uniformly over all stored transitions, s
 transitions of every episode (the terminal ones in particular) are sampled as often as any other.
 Window steps that run past the end of the start's episode get mask 0 and repeat the last valid
 entry of that episode; data from another episode is never returned. A sample is a
-:class:`pretrain.batch.Batch`.
+:class:`pretrain.data.batch.Batch`.
 
 Example:
     >>> import torch
-    >>> from pretrain.buffer import ReplayBuffer
+    >>> from pretrain.data.buffer import ReplayBuffer
     >>> buffer = ReplayBuffer((3,), action_dim=1, horizon=2, n_step=2, capacity=8)
     >>> buffer.start_episode(torch.zeros(3))
     >>> for step in range(4):
@@ -37,7 +37,7 @@ from typing import Any
 import torch
 
 from latentwrap.validation import check_int
-from pretrain.batch import Batch
+from pretrain.data.batch import Batch
 
 __all__ = ["Batch", "ReplayBuffer"]
 

@@ -1,7 +1,7 @@
 """A replay batch: ``B`` sub-trajectories of ``H`` steps, time-major, and its move to a device.
 
-:meth:`pretrain.buffer.ReplayBuffer.sample` makes them; :meth:`pretrain.agent.Agent.update` takes
-them.
+:meth:`pretrain.data.buffer.ReplayBuffer.sample` makes them;
+:meth:`pretrain.agent.Agent.update` takes them.
 
 Example:
     >>> import torch

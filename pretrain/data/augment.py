@@ -2,7 +2,7 @@
 
 Example:
     >>> import torch
-    >>> from pretrain.augment import random_shift
+    >>> from pretrain.data.augment import random_shift
     >>> window = torch.randint(0, 256, (6, 4, 9, 32, 32), dtype=torch.uint8)  # (H + 1, B, ...)
     >>> shifted = random_shift(window, torch.Generator().manual_seed(0))
     >>> shifted.shape == window.shape, shifted.dtype
