@@ -31,7 +31,7 @@ from latentwrap.envs.pixels import (
     resize_frame,
 )
 from latentwrap.envs.rendering import select_gl_backend
-from pretrain.buffer import ReplayBuffer
+from pretrain.data.buffer import ReplayBuffer
 
 torch.set_num_threads(1)
 

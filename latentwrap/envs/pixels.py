@@ -3,7 +3,7 @@
 :func:`make_pixel_env` builds an env whose observations are uint8 stacks
 ``(3 * frame_stack, size, size)`` of its rendered frames, the newest frame LAST in the channel
 order, padded at reset by repeating the reset frame. This is exactly how
-:class:`pretrain.buffer.ReplayBuffer` with ``frame_stack=k`` rebuilds stacks from single frames
+:class:`pretrain.data.buffer.ReplayBuffer` with ``frame_stack=k`` rebuilds stacks from single frames
 (frames ``t-k+1 .. t`` concatenated on axis 0, padded with the episode's first frame), so a
 trainer pushes only the newest frame ``obs[-3:]`` of each observation into the buffer.
 The GL set-up rendering needs lives in :mod:`latentwrap.envs.rendering`.
@@ -173,7 +173,7 @@ class ConcatFrameStack(
     """Concatenates the last ``k`` observations on axis 0, the newest LAST; reset pads by
     repeating the reset observation.
 
-    Matches :class:`pretrain.buffer.ReplayBuffer` with ``frame_stack=k`` (not
+    Matches :class:`pretrain.data.buffer.ReplayBuffer` with ``frame_stack=k`` (not
     ``gymnasium.wrappers.FrameStackObservation``, which adds a new leading axis instead).
 
     Args:

@@ -3,7 +3,8 @@
 :func:`_attempt` checks that the sweep directory is the one the launching machine wrote (its
 marker is there), records the attempt in ``OUT/workers/<task>-seed-<S>.json`` (host, Ray node,
 process id) and calls the trainer, :func:`_train` (the pipeline) unless the sweep was given
-another. Imported by name in each worker; no Ray import of its own.
+another. Ray ships both by reference: each worker imports them by name from
+``pretrain.sweep.worker`` (after the package, :mod:`pretrain.sweep`). No Ray import of its own.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def _train(argv: list[str], threads: int) -> dict[str, Any]:
     torch.set_num_threads(threads)
     # No shimmy import here: it would load dm_control's renderer before the pipeline picks the GL
     # backend; make_env registers the dm_control/ ids after that choice.
-    from pretrain.__main__ import parse_args as pipeline_args
     from pretrain.agent import NonFiniteLossError
+    from pretrain.cli import parse_args as pipeline_args
     from pretrain.trainer import EPISODES_FILE, EVAL_FILE, LOSSES_FILE, RESUME_FILE, Trainer
 
     out = Path(argv[argv.index("--out") + 1])
