@@ -19,22 +19,34 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("latentwrap", "pretrain")
 
-#: latentwrap's concepts, bottom up; a concept imports only from its own layer or lower ones
-LAYERS: tuple[frozenset[str], ...] = tuple(map(frozenset, (
-    {"latentwrap._version", "latentwrap.errors", "latentwrap.validation", "latentwrap.device",
-     "latentwrap._moved"},
-    {"latentwrap.layers"},
-    {"latentwrap.model"},
-    {"latentwrap.observation"},
-    {"latentwrap.checkpoint"},
-    {"latentwrap.encoder", "latentwrap.policy", "latentwrap.envs"},
-    {"latentwrap.planner", "latentwrap.wrappers"},
-    {"latentwrap.sb3"},
-    {"latentwrap", "latentwrap.__main__"},
-)))
+#: each package's concepts, bottom up; a concept imports only from its own layer or lower ones
+LAYERS: dict[str, tuple[frozenset[str], ...]] = {
+    "latentwrap": tuple(map(frozenset, (
+        {"latentwrap._version", "latentwrap.errors", "latentwrap.validation",
+         "latentwrap.device", "latentwrap._moved"},
+        {"latentwrap.layers"},
+        {"latentwrap.model"},
+        {"latentwrap.observation"},
+        {"latentwrap.checkpoint"},
+        {"latentwrap.encoder", "latentwrap.policy", "latentwrap.envs"},
+        {"latentwrap.planner", "latentwrap.wrappers"},
+        {"latentwrap.sb3"},
+        {"latentwrap", "latentwrap.__main__"},
+    ))),
+    "pretrain": tuple(map(frozenset, (
+        {"pretrain.config", "pretrain.run_files", "pretrain.precision", "pretrain.resume",
+         "pretrain.compiled", "pretrain.data"},
+        {"pretrain.cli", "pretrain.agent"},
+        {"pretrain.metrics"},
+        {"pretrain.trainer"},
+        {"pretrain.preflight"},
+        {"pretrain.__main__", "pretrain.sweep"},
+        {"pretrain"},
+    ))),
+}
 #: the subpackages that each stand for one concept
 SUBPACKAGES = ("latentwrap.checkpoint", "latentwrap.envs", "latentwrap.observation",
-               "latentwrap.planner")
+               "latentwrap.planner", "pretrain.data", "pretrain.sweep")
 
 
 def _module_name(path: Path) -> str:
@@ -190,19 +202,18 @@ def _concept(module: str) -> str:
 
 def _layer(module: str) -> int:
     concept = _concept(module)
-    for i, layer in enumerate(LAYERS):
+    for i, layer in enumerate(LAYERS[module.split(".")[0]]):
         if concept in layer:
             return i
     raise AssertionError(f"{module} belongs to no layer of LAYERS: add its concept there")
 
 
-def test_every_latentwrap_module_has_a_layer_and_imports_downwards() -> None:
+def test_every_module_has_a_layer_and_imports_downwards() -> None:
     wrong = []
     for name, targets in _graph().items():
-        if not name.startswith("latentwrap"):
-            continue
+        package = name.split(".")[0]
         for target in targets:
-            if target.startswith("latentwrap") and _layer(target) > _layer(name):
+            if target.split(".")[0] == package and _layer(target) > _layer(name):
                 wrong.append(f"{name} (layer {_layer(name)}) imports {target} "
                              f"(layer {_layer(target)})")
     assert not wrong, "\n".join(wrong)
@@ -210,6 +221,7 @@ def test_every_latentwrap_module_has_a_layer_and_imports_downwards() -> None:
 
 def test_the_layer_check_can_fail() -> None:
     assert _layer("latentwrap.planner.controller") > _layer("latentwrap.checkpoint.format")
+    assert _layer("pretrain.sweep.worker") > _layer("pretrain.trainer")
     with pytest.raises(AssertionError, match="no layer"):
         _layer("latentwrap.newthing")
 

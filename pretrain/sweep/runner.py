@@ -43,8 +43,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from latentwrap.envs.dmc import DMC_PREFIX
 from latentwrap.errors import SharedStorageError
+from pretrain.config import task_name
 from pretrain.sweep.summary import eval_rows as _rows
 from pretrain.sweep.summary import seed_stats, summarize
 from pretrain.sweep.worker import Train, _attempt, _train
@@ -65,13 +65,14 @@ _OWN = {"--resume": "runs resume by themselves", "--threads": "use --cpus-per-ru
 
 # ------------------------------------------------------------------------------------ runs
 def task_dir_name(env_id: str) -> str:
-    """The directory of a task's runs: the id without ``dm_control/`` and ``-v0``.
+    """The directory of a task's runs: a DMC id's task name (:func:`pretrain.config.task_name`),
+    any other id without ``-v0`` and with ``/`` made ``-``.
 
     Example:
         >>> task_dir_name("dm_control/cartpole-swingup-v0"), task_dir_name("Pendulum-v1")
         ('cartpole-swingup', 'Pendulum-v1')
     """
-    return env_id.removeprefix(DMC_PREFIX).removesuffix("-v0").replace("/", "-")
+    return task_name(env_id) or env_id.removesuffix("-v0").replace("/", "-")
 
 
 @dataclass
