@@ -17,10 +17,10 @@ writes, with its provenance (command, git revision, CPU model, torch version, th
 - ``cost``: ``cost.json``, the time per env step of the raw env and of the same env wrapped in
   ``LatentObservationWrapper`` (random actions, one thread, ``--cost-steps`` steps, best of 3);
 - ``sac``: ``sac/<variant>-seed<S>.csv`` / ``.json``, one ``benchmarks/sac_comparison.py`` run
-  each (SB3 SAC defaults on raw states and on the latent, 50k env steps, seeds 1 and 2, evaluated
+  each (SB3 SAC defaults on raw states and on the latent, 50k env steps, seeds 1 to 5, evaluated
   every 5k); a run whose JSON records ``finished`` is kept, so the command resumes where a stopped
-  one left off, and ``--sac-runs`` splits the four runs between processes (two cores:
-  ``--sac-runs raw:1 raw:2`` in one, ``--sac-runs latent:1 latent:2`` in the other);
+  one left off, and ``--sac-runs`` splits the ten runs between processes (two cores:
+  ``--sac-runs raw:1 raw:2 ...`` in one, ``--sac-runs latent:1 latent:2 ...`` in the other);
   ``--sac-from FILE`` copies the raw-state runs from an earlier ``sac_comparison.py`` result
   (its JSON, the CSV beside it) instead of training them again, since they do not depend on the
   latent: the copy keeps the result's own command, revision and machine, and names its source;
@@ -56,7 +56,8 @@ from latentwrap.policy import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("openloop", "cost", "sac", "random")
-SAC_RUNS = ("raw:1", "latent:1", "raw:2", "latent:2")
+#: every SAC run a zoo latent's card stands on: five seeds a side
+SAC_RUNS = tuple(f"{variant}:{seed}" for seed in range(1, 6) for variant in ("raw", "latent"))
 #: The plan that acts in the open-loop episodes of a checkpoint without an actor.
 PLANNER_PRESET = "realtime"
 
@@ -247,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cost-steps", type=int, default=1000)
     p.add_argument("--sac-steps", type=int, default=50_000)
     p.add_argument("--sac-runs", nargs="+", default=list(SAC_RUNS), choices=SAC_RUNS,
-                   metavar="VARIANT:SEED", help="sac: the runs to make (default: all four)")
+                   metavar="VARIANT:SEED", help="sac: the runs to make (default: all ten)")
     p.add_argument("--sac-from", type=Path, metavar="FILE",
                    help="sac: copy the raw-state runs from this sac_comparison.py JSON")
     p.add_argument("--threads", type=int, default=1)

@@ -182,7 +182,7 @@ def test_action_repeat_refuses_discrete_actions_and_bad_repeats() -> None:
     assert CountedRepeatAction(FakeEnv(), np.int64(2)).repeat == 2
 
 
-def test_require_box_actions() -> None:
+def test_check_box_actions() -> None:
     box = spaces.Box(-1, 1, (2,))
     assert check_box_actions(box, "x") is box
     with pytest.raises(TypeError, match=r"planner needs a continuous Box action space, got "
