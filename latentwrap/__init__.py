@@ -1,5 +1,14 @@
 """latentwrap: learned TCRL latent states for any Gymnasium agent.
 
+The package, bottom up (``docs/architecture.md`` has the whole map and the data flow):
+:mod:`~latentwrap.errors`, :mod:`~latentwrap.validation` and :mod:`~latentwrap.device`;
+:mod:`~latentwrap.layers` and :mod:`~latentwrap.model`, the world model; the observation layout
+and its checks (:mod:`latentwrap.observation`); the checkpoint format, its schema and the zoo
+(:mod:`latentwrap.checkpoint`); :mod:`~latentwrap.encoder` and :mod:`~latentwrap.policy`; envs
+built as a checkpoint was trained on them (:mod:`latentwrap.envs`); the MPPI planner
+(:mod:`latentwrap.planner`) and the observation wrappers (:mod:`~latentwrap.wrappers`); the
+SB3 glue (:mod:`~latentwrap.sb3`).
+
 The SB3 integration (:mod:`latentwrap.sb3`, the ``sb3`` extra) is imported only when one of its
 names is first asked for, so ``import latentwrap`` and ``from latentwrap import *`` work without
 stable-baselines3; ``__all__`` lists only what needs no extra.
