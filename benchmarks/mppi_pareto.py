@@ -15,6 +15,8 @@ for speed) starred, 90% of the paper setting's return and the ``--budget-ms`` li
 Rows of earlier runs in ``--out`` stay (``--fresh`` starts anew), and the CSV is rewritten after
 each configuration, so the evidence can be gathered a few configurations at a time: a
 configuration measured again replaces its row, and the plots show every row of the CSV.
+``--replot`` (or :func:`replot`, which ``python benchmarks/zoo_cards.py cards`` calls for every
+CSV of ``results/mppi_pareto/``) redraws the plots from the CSV alone.
 
 Usage:
     python benchmarks/mppi_pareto.py CKPT [CKPT ...] [--episodes 10] [--max-steps N]
@@ -115,6 +117,11 @@ for _name, _sizes in {"p32x4x2-beta2-keep": {"population": 32, "elites": 4},
 for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
     CONFIGS[f"h{_h}-p{_p}x4x1-beta2-policy100"] = sized(
         horizon=_h, population=_p, elites=4, iterations=1, keep_elites=0.0, policy_fraction=1.0)
+
+#: The configuration the plots star by default: the preset chosen for speed.
+MARK = "realtime"
+#: The latency budget the plots draw by default, ms per action: 50 plans a second.
+BUDGET_MS = 20.0
 
 #: Not a plan: the checkpoint's own DDPG actor acting alone on the encoded observation, timed
 #: like the plans: the strongest baseline a guided plan has to beat. Drawn as a line, not a
@@ -346,6 +353,28 @@ def plot(rows: list[dict[str, Any]], name: str, path: Path, mark: str, budget_ms
     plt.close(fig)
 
 
+def plot_each(rows: list[dict[str, Any]], names: list[str], out: Path, mark: str = MARK,
+              budget_ms: float = BUDGET_MS) -> list[Path]:
+    """Draws :func:`plot` of each checkpoint of ``names`` from its ``rows`` as
+    ``out/mppi_pareto_NAME.png``; returns the plots' paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in names:
+        paths.append(out / f"mppi_pareto_{name}.png")
+        plot([r for r in rows if r["checkpoint"] == name], name, paths[-1], mark, budget_ms)
+    return paths
+
+
+def replot(table: Path, out: Path | None = None, mark: str = MARK,
+           budget_ms: float = BUDGET_MS) -> list[Path]:
+    """Redraws, measuring nothing, the plot of every checkpoint in ``table`` (an earlier run's
+    CSV) into ``out`` (the CSV's own folder when ``None``), as ``--replot`` does; returns the
+    plots' paths."""
+    rows = read_rows(table)
+    names = sorted({r["checkpoint"] for r in rows})
+    return plot_each(rows, names, table.parent if out is None else out, mark, budget_ms)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoints", nargs="+", help="checkpoint paths or zoo names")
@@ -357,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                              "the checkpoint's own DDPG actor alone")
     parser.add_argument("--out", default="results/mppi_pareto", help="folder for CSV and PNGs")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
-    parser.add_argument("--mark", default="realtime", help="configuration starred in the plots")
-    parser.add_argument("--budget-ms", type=float, default=20.0,
+    parser.add_argument("--mark", default=MARK, help="configuration starred in the plots")
+    parser.add_argument("--budget-ms", type=float, default=BUDGET_MS,
                         help="latency budget drawn in the plots")
     parser.add_argument("--fresh", action="store_true",
                         help="start the CSV anew (default: keep the rows of earlier runs)")
@@ -405,9 +434,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row['return_mean']:.1f} ± {row['return_std']:.1f} ({row['returns']})",
                   flush=True)
             write_rows(table, all_rows)  # an interrupted run keeps what it finished
-    for name in names:
-        rows = [r for r in all_rows if r["checkpoint"] == name]
-        plot(rows, name, out / f"mppi_pareto_{name}.png", args.mark, args.budget_ms)
+    plot_each(all_rows, names, out, args.mark, args.budget_ms)
     print(f"{'read' if args.replot else 'wrote'} {table}; drew {len(names)} plot(s) in {out}")
     return 0
 
