@@ -2,10 +2,10 @@
 column per checkpoint, each cell its ms per action, return and fraction of the paper setting's.
 
 The checkpoint's own actor acting alone comes first (``actor``: the strongest baseline), then
-the configurations slowest first (by their mean ms per action over the checkpoints), and a
-configuration a checkpoint has no row for gets an empty cell, so the table shows what is still
-to measure. ``--budget-ms`` marks (in bold) the cells at or under that latency that keep at
-least ``--keep`` of the paper setting's return.
+the configurations slowest first (by their mean ms per action over the checkpoints, ties by
+name), and a configuration a checkpoint has no row for gets an empty cell, so the table shows
+what is still to measure. ``--budget-ms`` marks (in bold) the cells at or under that latency
+that keep at least ``--keep`` of the paper setting's return.
 
 Usage:
     python benchmarks/mppi_pareto_table.py results/mppi_pareto/*/mppi_pareto.csv
@@ -57,9 +57,9 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], budget_ms: float = 20.
     """The Markdown table of ``table`` (as :func:`read` returns it).
 
     Example:
-        >>> row = {"horizon": "6", "population": "48", "elites": "6", "iterations": "1",
-        ...        "noise_beta": "2.0", "keep_elites": "0.0", "policy_samples": "12",
-        ...        "ms_per_action_mean": "19.5", "return_mean": "800.0",
+        >>> row = {"config": "h6", "horizon": "6", "population": "48", "elites": "6",
+        ...        "iterations": "1", "noise_beta": "2.0", "keep_elites": "0.0",
+        ...        "policy_samples": "12", "ms_per_action_mean": "19.5", "return_mean": "800.0",
         ...        "fraction_of_paper": "0.95"}
         >>> print(markdown({"walker-walk": {"h6": row}}).splitlines()[-1])
         | h6 | 6 | 48 x 6 x 1 | 2 | 0 | 12 | **19.5 ms, 800.0 (0.95)** |
@@ -72,7 +72,7 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], budget_ms: float = 20.
     lines = ["| configuration | horizon | population x elites x iterations | noise exponent "
              "| elites kept | policy samples | " + " | ".join(names) + " |",
              "| --- " * (6 + len(names)) + "|"]
-    for config in sorted(configs, key=lambda c: (c != "actor", -speed[c])):  # the actor first
+    for config in sorted(configs, key=lambda c: (c != "actor", -speed[c], c)):  # actor first
         cells = [cell(table[n].get(config), budget_ms, keep) for n in names]
         lines.append(f"| {config} | {sizes(first[config])} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
