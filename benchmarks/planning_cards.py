@@ -1,8 +1,10 @@
 """Cards of the zoo's planning latents, and the table of every controller on the same starts.
 
     python benchmarks/planning_cards.py table     # the same-starts table of docs/planning.md
+    python benchmarks/planning_cards.py plans     # the table of the DDPG latents' plans
 
-(the condensed table: each task's actor, presets and best cheap plan; a card shows every row).
+(the condensed table: each task's actor, presets and best cheap plan; a card shows every row;
+the plans' table: every configuration measured on a DDPG latent, one column per latent).
 
 A planning latent (``--mode dynamics``, a zoo name ending in ``-dynamics``) has no actor, so its
 card is about plans: the planning return against env steps, the model's open-loop error over the
@@ -18,7 +20,8 @@ committed files:
   ``results/mppi_pareto/TASK/mppi_pareto.csv`` (``benchmarks/mppi_pareto.py``: episode ``i``
   from ``env.reset(seed=i)`` for every row, so the rows of both latents share their starts).
 
-``python benchmarks/zoo_cards.py cards`` writes these cards with the others.
+``python benchmarks/zoo_cards.py cards`` writes these cards with the others, both tables into
+``docs/planning.md``, and redraws every plot of ``results/mppi_pareto/`` from its CSV.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from zoo_cards import openloop_rows
+import mppi_pareto
+import mppi_pareto_table
+from zoo_cards import openloop_rows, wrap
 
 ROOT = Path(__file__).resolve().parents[1]
 PARETO = ROOT / "results" / "mppi_pareto"
@@ -39,6 +44,9 @@ BUDGET_MS = 20.0
 #: How close to the best return (a fraction of it) a cheaper controller may come and still be
 #: the one recommended: returns within 2% are within the spread of 10 episodes on these tasks.
 CLOSE = 0.02
+#: The fraction of its checkpoint's paper-setting return that a bold cell of the DDPG latents'
+#: table keeps (with at most :data:`BUDGET_MS` per action): the aim of a real-time planner.
+KEEP = 0.9
 #: Horizons the card's open-loop table shows (the plan horizon is 12).
 HORIZONS = (1, 2, 4, 6, 8, 10, 12, 16, 20)
 
@@ -318,6 +326,49 @@ def plot(out: Path, curve: dict[int, float], openloop: Path, shipped: int) -> No
     plt.close(fig)
 
 
+def ddpg_measured(pareto: Path = PARETO) -> list[str]:
+    """The DDPG latents (folders of ``pareto`` without :data:`SUFFIX`) whose CSV has a
+    paper-setting row, which every fraction of :func:`ddpg_plans_table` needs."""
+    return sorted(p.parent.name for p in pareto.glob("*/mppi_pareto.csv")
+                  if not p.parent.name.endswith(SUFFIX)
+                  and any(r["config"] == "paper" for r in _read_csv(p)))
+
+
+def _span(values: set[str]) -> str:
+    """``{"5000"}`` -> ``"5000"``; several values -> ``"1250-5000"``."""
+    numbers = sorted(int(v) for v in values)
+    return str(numbers[0]) if len(numbers) == 1 else f"{numbers[0]}-{numbers[-1]}"
+
+
+def ddpg_plans_table(names: list[str], pareto: Path = PARETO) -> str:
+    """``docs/planning.md``'s table of the DDPG latents' plans, and its caption: one row per
+    configuration, one column per latent of ``names`` (their ``pareto/NAME/mppi_pareto.csv``),
+    each cell ``ms per action, mean return (fraction of that latent's paper-setting return)``,
+    bold at most :data:`BUDGET_MS` and at least :data:`KEEP`, empty where not measured
+    (:func:`mppi_pareto_table.markdown`). Rows: the actor alone first, then slowest first by
+    the mean ms per action over the latents, ties by name. The fractions are recomputed from
+    the returns (:func:`mppi_pareto.with_fractions`), not read from the CSV."""
+    table = {name: {r["config"]: r for r in mppi_pareto.with_fractions(
+        mppi_pareto.read_rows(pareto / name / "mppi_pareto.csv"))} for name in names}
+    if not table:
+        return ("Not measured yet: `python benchmarks/mppi_pareto.py NAME --episodes 10 --out "
+                "results/mppi_pareto/NAME`, `NAME` a DDPG latent, `paper` among its "
+                "configurations.")
+    rows = [r for by_config in table.values() for r in by_config.values()]
+    caption = (
+        "Rows: the checkpoint's own DDPG actor alone first (`actor`: it plans nothing, so it has "
+        "no sizes), then every configuration slowest first, by its mean ms per action over the "
+        "checkpoints that ran it (ties by name). Each cell: ms per action (mean over the "
+        f"{_span({r['actions_timed'] for r in rows})} actions), mean return over the "
+        f"{_span({r['episodes'] for r in rows})} episodes, and in brackets its fraction of the "
+        "same checkpoint's paper-setting return; in bold, the cells at most "
+        f"{BUDGET_MS:g} ms ({1000 / BUDGET_MS:g} Hz) with at least {KEEP:.2f} of the paper "
+        "setting's return, the aim of a real-time planner; empty, a configuration not measured "
+        "on that checkpoint. Written by `python benchmarks/zoo_cards.py cards` from "
+        "`results/mppi_pareto/NAME/mppi_pareto.csv`, `NAME` each column.")
+    return mppi_pareto_table.markdown(table, BUDGET_MS, KEEP) + "\n\n" + wrap(caption)
+
+
 def tasks_measured(pareto: Path = PARETO) -> list[str]:
     """The tasks with a planning latent's rows in ``pareto``."""
     return sorted(task_of(p.parent.name) for p in pareto.glob(f"*{SUFFIX}/mppi_pareto.csv"))
@@ -325,10 +376,13 @@ def tasks_measured(pareto: Path = PARETO) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    if args != ["table"]:
+    if args not in (["table"], ["plans"]):
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
-    print(same_starts_table(tasks_measured(), condensed=True))
+    if args == ["plans"]:
+        print(ddpg_plans_table(ddpg_measured()))
+    else:
+        print(same_starts_table(tasks_measured(), condensed=True))
     return 0
 
 

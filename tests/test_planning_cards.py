@@ -1,5 +1,6 @@
 """The planning latents' cards and same-starts table: every controller of a task is read from
-both latents' CSVs, and the recommendation picks what the figures say, whichever they are."""
+both latents' CSVs, and the recommendation picks what the figures say, whichever they are; the
+DDPG latents' table of plans puts each CSV's rows in its column, bold where they meet the aim."""
 
 from __future__ import annotations
 
@@ -155,3 +156,45 @@ def test_the_condensed_table_shows_a_plan_once_whatever_its_name(tmp_path: Path)
     shown = [line.split(" | ")[2] for line in table.splitlines() if line.startswith("| cup |")]
     assert shown == ["the DDPG latent's own actor alone", "unguided plan `realtime`",
                      "unguided plan p16x4x2-beta2-keep"]
+
+
+def plan_row(config: str, ms: float, ret: float, **sizes: object) -> dict[str, object]:
+    """A CSV row of a plan with every size the DDPG latents' table shows (64 x 8 x 2 unless
+    ``sizes`` says otherwise)."""
+    return {"config": config, "ms_per_action_mean": ms, "return_mean": ret, "horizon": 12,
+            "population": 64, "elites": 8, "iterations": 2, "noise_beta": 2.0,
+            "keep_elites": 0.3, "actions_timed": 5000, **sizes}
+
+
+def test_the_ddpg_plans_table_puts_each_latent_in_its_column_and_bolds_the_aim(
+        tmp_path: Path) -> None:
+    write_rows(tmp_path / "walk", [
+        plan_row("actor", 0.2, 520.0, horizon=0, population=0, elites=0, iterations=0),
+        plan_row("paper", 600.0, 500.0, population=512, elites=64, iterations=6),
+        plan_row("cheap", 15.0, 475.0, policy_samples=3),  # 0.95 at 15 ms: bold
+        plan_row("slow", 25.0, 490.0)])  # 0.98, but over 20 ms: not bold
+    write_rows(tmp_path / "run", [
+        plan_row("paper", 700.0, 400.0, population=512, elites=64, iterations=6),
+        # 0.85 at 18 ms: not bold; its CSV's stale fraction is not the one shown
+        plan_row("cheap", 18.0, 340.0, policy_samples=3, fraction_of_paper="0.99"),
+        plan_row("also", 16.5, 380.0)])  # as fast as "cheap" on average: ordered by name
+    write_rows(tmp_path / "run-dynamics", [plan_row("paper", 500.0, 450.0)])  # not a DDPG latent
+    write_rows(tmp_path / "cup", [plan_row("actor", 0.1, 900.0)])  # no paper setting to divide by
+    names = planning_cards.ddpg_measured(tmp_path)
+    assert names == ["run", "walk"]
+    table, caption = planning_cards.ddpg_plans_table(names, tmp_path).split("\n\n")
+    lines = table.splitlines()
+    assert lines[0].endswith("| policy samples | run | walk |")
+    assert lines[2:] == [
+        "| actor | - | - | - | - | - |  | **0.2 ms, 520.0 (1.04)** |",
+        "| paper | 12 | 512 x 64 x 6 | 2 | 0.3 | 0 | 700.0 ms, 400.0 (1.00) | "
+        "600.0 ms, 500.0 (1.00) |",
+        "| slow | 12 | 64 x 8 x 2 | 2 | 0.3 | 0 |  | 25.0 ms, 490.0 (0.98) |",
+        "| also | 12 | 64 x 8 x 2 | 2 | 0.3 | 0 | **16.5 ms, 380.0 (0.95)** |  |",
+        "| cheap | 12 | 64 x 8 x 2 | 2 | 0.3 | 3 | 18.0 ms, 340.0 (0.85) | "
+        "**15.0 ms, 475.0 (0.95)** |",
+    ]
+    words = " ".join(caption.split())
+    assert "slowest first" in words and "(ties by name)" in words
+    assert "mean over the 5000 actions), mean return over the 10 episodes" in words
+    assert planning_cards.ddpg_plans_table([], tmp_path).startswith("Not measured yet")
