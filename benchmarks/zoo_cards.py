@@ -11,7 +11,10 @@ from, the seeds run for it).
 ``cards`` reads only committed files and rewrites, for every zoo entry, ``docs/zoo/NAME.md`` and
 ``docs/zoo/NAME.png``, the figures in ``index.json`` (what ``python -m latentwrap zoo`` prints),
 ``docs/zoo.md``, the README's zoo table and SAC paragraph, the SAC block of ``docs/results.md``
-and the performance profile ``docs/zoo/sac-profile.png``, so running it again reproduces them.
+and the performance profile ``docs/zoo/sac-profile.png``, so running it again reproduces them;
+and, from ``results/mppi_pareto/NAME/mppi_pareto.csv`` (``benchmarks/planning_cards.py``), the
+planning latents' cards, the same-starts table and the DDPG latents' plans of
+``docs/planning.md``, the README's planning paragraph and every ``mppi_pareto_NAME.png`` there.
 The SAC verdicts, aggregates and intervals come from ``benchmarks/zoo_stats.py`` (seeded
 bootstraps). It reads:
 
@@ -45,6 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 LATENTS = ROOT / "latentwrap" / "checkpoint" / "latents"
 INDEX = LATENTS / "index.json"
 CARDS = ROOT / "docs" / "zoo"
+PARETO = ROOT / "results" / "mppi_pareto"
+"""The CSVs and plots of ``benchmarks/mppi_pareto.py``, one folder per latent."""
 AUTHORS = ROOT / "results" / "authors" / "tcrl.csv"
 STORAGE = """## Storage
 
@@ -462,13 +467,22 @@ def plot(out: Path, ours: dict[int, float], authors: dict[int, list[float]],
     plt.close(fig)
 
 
-def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") -> dict[str, Any]:
-    """Writes every card and the performance profile into ``docs/zoo/``, and ``docs/zoo.md``,
-    the SAC block of ``docs/results.md`` and the README's table and SAC paragraph (``readme``
-    ``None``: only the cards and the profile, and not ``index.json`` either); returns the updated
-    index."""
+def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md",
+          plots: Path | None = PARETO) -> dict[str, Any]:
+    """Writes every card and the performance profile into ``docs/zoo/``, redraws the plot of
+    every ``results/mppi_pareto/NAME/mppi_pareto.csv`` as ``plots/NAME/mppi_pareto_NAME.png``
+    (``plots`` ``None``: none), and writes ``docs/zoo.md``, the SAC block of
+    ``docs/results.md``, the two tables of ``docs/planning.md`` and the README's table, SAC and
+    planning paragraphs (``readme`` ``None``: only the cards, the profile and the plots, and not
+    ``index.json`` either); returns the updated index."""
+    import mppi_pareto
     import planning_cards
 
+    if plots is not None:
+        for csv_path in sorted(PARETO.glob("*/mppi_pareto.csv")):
+            name = csv_path.parent.name
+            mppi_pareto.replot(csv_path, plots / name)
+            print(f"{plots.name}/{name}/mppi_pareto_{name}.png")
     index = read_index()
     for name, e in index["latents"].items():
         write = planning_cards.card if e.get("mode") == "dynamics" else card
@@ -511,6 +525,8 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md") 
     measured = planning_cards.tasks_measured()
     replace_block(docs / "planning.md", "same-starts",
                   planning_cards.same_starts_table(measured, condensed=True))
+    replace_block(docs / "planning.md", "ddpg-plans",
+                  planning_cards.ddpg_plans_table(planning_cards.ddpg_measured()))
     replace_block(readme, "planning-summary", wrap(planning_cards.summary(measured)))
     print("docs/zoo.md, docs/results.md, docs/planning.md, README.md")
     return index

@@ -204,7 +204,9 @@ def _cards_module():
 def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     cards = _cards_module()
-    index = cards.cards(docs=tmp_path, readme=None)
+    committed_plots = sorted(cards.PARETO.glob("*/mppi_pareto_*.png"))
+    before = [p.stat().st_mtime_ns for p in committed_plots]
+    index = cards.cards(docs=tmp_path, readme=None, plots=tmp_path / "mppi_pareto")
     recorded = json.loads((zoo.ZOO_DIR / "index.json").read_text())["latents"]
     for name in NAMES:
         assert (tmp_path / "zoo" / f"{name}.md").read_text() == (
@@ -224,6 +226,21 @@ def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
     assert cards.wrap(cards.aggregate_line(judged)) in readme
     assert cards.wrap(cards.judged_readme(judged)) in readme
     assert cards.judged_results(judged) in (ROOT / "docs" / "results.md").read_text()
+    # every Pareto plot is redrawn from its CSV, into the folder given, not the repository's
+    tables = sorted(cards.PARETO.glob("*/mppi_pareto.csv"))
+    assert len(tables) == len(committed_plots) > 0
+    for table in tables:
+        name = table.parent.name
+        assert (tmp_path / "mppi_pareto" / name / f"mppi_pareto_{name}.png").stat().st_size > 10_000
+    assert [p.stat().st_mtime_ns for p in committed_plots] == before
+    # the DDPG latents' plans in docs/planning.md are the table their CSVs make
+    import planning_cards
+
+    planning = (ROOT / "docs" / "planning.md").read_text()
+    block = planning.split("<!-- ddpg-plans -->\n", 1)[1].split("\n<!-- /ddpg-plans -->", 1)[0]
+    names = planning_cards.ddpg_measured()
+    assert names == ["cartpole-swingup", "cheetah-run", "reacher-easy", "walker-walk"]
+    assert block == planning_cards.ddpg_plans_table(names)
 
 
 def _sac_run(directory: Path, variant: str, seed: int, returns: list[float],
