@@ -23,10 +23,9 @@ import time
 import torch
 from provenance import describe
 
-from latentwrap.device import resolve_device
+from latentwrap.device import CPU_FLAGS_OF_INTEREST, cpu_flags, native_bf16, resolve_device
 from pretrain.config import Config
 from pretrain.metrics import lazy_by_default
-from pretrain.precision import CPU_FLAGS_OF_INTEREST, cpu_flags, native_bf16
 from pretrain.trainer import Trainer
 
 

@@ -31,12 +31,12 @@ import torch
 from op_profile import breakdown
 from provenance import cpu_model, describe
 
-from latentwrap.device import resolve_device
+from latentwrap.device import CPU_FLAGS_OF_INTEREST, cpu_flags, native_bf16, resolve_device
 from pretrain.agent import Agent
 from pretrain.config import Config
 from pretrain.data.buffer import ReplayBuffer
 from pretrain.metrics import LazyMetrics, lazy_by_default
-from pretrain.precision import CPU_FLAGS_OF_INTEREST, bf16_warning, cpu_flags, native_bf16
+from pretrain.precision import bf16_warning
 
 #: updates between two read-backs of the pipeline's lazy metrics (100 agent steps / 2)
 READ_BACK_EVERY = 50

@@ -14,57 +14,12 @@ Example:
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 
+from latentwrap.device import BF16_CPU_FLAGS, CPU_FLAGS_OF_INTEREST, cpu_flags, native_bf16
+
 __all__ = ["BF16_CPU_FLAGS", "CPU_FLAGS_OF_INTEREST", "bf16_warning", "cpu_flags",
-           "native_bf16", "read_cpuinfo"]
-
-#: CPU flags (``/proc/cpuinfo``) under which bf16 matrix products run natively.
-BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
-#: The flags a speed figure should be read beside.
-CPU_FLAGS_OF_INTEREST = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
-
-
-def read_cpuinfo() -> str:
-    """The text of ``/proc/cpuinfo``, or ``""`` where there is none (not Linux)."""
-    try:
-        return Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ""
-
-
-def cpu_flags() -> frozenset[str]:
-    """The CPU's feature flags: the first ``flags`` line of :func:`read_cpuinfo` (x86).
-
-    Example:
-        >>> all(isinstance(flag, str) for flag in cpu_flags())
-        True
-    """
-    for line in read_cpuinfo().splitlines():
-        key, sep, value = line.partition(":")
-        if sep and key.strip() == "flags":
-            return frozenset(value.split())
-    return frozenset()
-
-
-def native_bf16(device: str | torch.device) -> bool:
-    """Whether ``device`` runs bf16 arithmetic natively.
-
-    CUDA: the GPU supports bf16 without emulation (compute capability 8.0 and later). CPU: one
-    of :data:`BF16_CPU_FLAGS` is in :func:`cpu_flags`. Any other device: ``False``.
-    """
-    device = torch.device(device)
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            return False
-        with torch.cuda.device(device):
-            return bool(torch.cuda.is_bf16_supported(including_emulation=False))
-    if device.type == "cpu":
-        return any(flag in cpu_flags() for flag in BF16_CPU_FLAGS)
-    return False
-
+           "native_bf16"]
 
 def bf16_warning(bf16: bool, device: str | torch.device) -> str | None:
     """The warning to print when bf16 is asked for on ``device`` without native bf16, else

@@ -18,7 +18,7 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-import pretrain.precision as precision
+import latentwrap.device as device_module
 from latentwrap import load_checkpoint
 from pretrain.agent import Agent, NonFiniteLossError
 from pretrain.cli import parse_args
@@ -320,7 +320,7 @@ def test_bf16_and_fp32_together_are_a_usage_error(capsys: pytest.CaptureFixture)
 def fake_cpu(monkeypatch: pytest.MonkeyPatch, flags: str) -> None:
     text = (f"processor\t: 0\nmodel name\t: Test CPU\nflags\t\t: {flags}\n\n"
             f"processor\t: 1\nflags\t\t: {flags}\n")
-    monkeypatch.setattr(precision, "read_cpuinfo", lambda: text)
+    monkeypatch.setattr(device_module, "read_cpuinfo", lambda: text)
 
 
 @pytest.mark.parametrize(("flags", "native"), [
@@ -337,7 +337,7 @@ def test_native_bf16_on_the_cpu_reads_the_cpuinfo_flags(monkeypatch, flags: str,
 
 
 def test_no_cpuinfo_means_no_native_bf16(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(precision, "read_cpuinfo", lambda: "")
+    monkeypatch.setattr(device_module, "read_cpuinfo", lambda: "")
     assert cpu_flags() == frozenset() and native_bf16("cpu") is False
     assert native_bf16("meta") is False
 
