@@ -71,14 +71,16 @@ def linear_flops(dims: list[int]) -> int:
 
 
 def preset_latencies(ckpt: Checkpoint, names: list[str], obs: np.ndarray, actions: int,
-                     device: str) -> list[tuple[str, float, MPPIController]]:
+                     device: str, precision: str = "float32"
+                     ) -> list[tuple[str, float, MPPIController]]:
     """``(name, median seconds per action, planner)`` of each preset, at one thread, batch 1."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         out = []
         for name in names:
-            planner = MPPIController.from_preset(ckpt, name, device=device, seed=0)
+            planner = MPPIController.from_preset(ckpt, name, device=device, seed=0,
+                                                 precision=precision)
             for _ in range(2):  # warm-up
                 planner.act(obs)
             seconds = statistics.median(timed(lambda p=planner: p.act(obs), planner.device)
@@ -92,7 +94,8 @@ def preset_latencies(ckpt: Checkpoint, names: list[str], obs: np.ndarray, action
 def describe_planner(planner: MPPIController) -> str:
     return (f"horizon {planner.horizon}, population {planner.population}, elites "
             f"{planner.elites}, iterations {planner.iterations}, noise_beta {planner.noise_beta:g}"
-            f", keep_elites {planner.keep_elites:g}, policy samples {planner.num_policy_samples}")
+            f", keep_elites {planner.keep_elites:g}, policy samples {planner.num_policy_samples}"
+            f", rollouts in {planner.precision}")
 
 
 def main() -> None:
@@ -116,6 +119,8 @@ def main() -> None:
                         help="comma-separated presets timed at one thread, batch 1 ('' skips)")
     parser.add_argument("--preset-actions", type=int, default=20,
                         help="timed actions per preset (after warm-up)")
+    parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16", "auto"),
+                        help="MPPIController's precision: the rollouts' arithmetic")
     parser.add_argument("--no-policy", action="store_true",
                         help="store no actor/critic, so no preset guides the plan")
     args = parser.parse_args()
@@ -144,7 +149,7 @@ def main() -> None:
         ckpt = load_checkpoint(path)
     planner = MPPIController(
         ckpt, horizon=args.horizon, population=args.population, elites=args.elites,
-        iterations=args.iterations, device=args.device, seed=0,
+        iterations=args.iterations, device=args.device, seed=0, precision=args.precision,
     )
     device = planner.device
     print(describe())
@@ -152,7 +157,7 @@ def main() -> None:
     print(
         f"settings: obs {args.obs_dim}, action {args.act_dim}, latent {args.latent_dim}, hidden "
         f"{args.hidden}x{args.hidden}, horizon {args.horizon}, population {args.population}, "
-        f"elites {args.elites}, iterations {args.iterations}"
+        f"elites {args.elites}, iterations {args.iterations}, rollouts in {planner.precision}"
     )
 
     # FLOP per action, from the layer sizes.
@@ -197,7 +202,8 @@ def main() -> None:
     if presets:
         print(f"presets at 1 thread, batch 1 (median of {args.preset_actions} actions; "
               f"{'no actor/critic' if args.no_policy else 'actor and critic stored'}):")
-        timings = preset_latencies(ckpt, presets, one, args.preset_actions, args.device)
+        timings = preset_latencies(ckpt, presets, one, args.preset_actions, args.device,
+                                   args.precision)
         base = dict((n, s) for n, s, _ in timings).get("paper")
         for name, seconds, preset_planner in timings:
             ratio = f", {base / seconds:.1f}x faster than paper" if base and name != "paper" else ""

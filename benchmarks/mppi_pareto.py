@@ -118,6 +118,20 @@ for _h, _p in ((6, 24), (5, 24), (6, 16), (4, 24)):
     CONFIGS[f"h{_h}-p{_p}x4x1-beta2-policy100"] = sized(
         horizon=_h, population=_p, elites=4, iterations=1, keep_elites=0.0, policy_fraction=1.0)
 
+#: Unguided sizes with the rollouts in bf16 (``precision="bfloat16"``): the same plan where the
+#: CPU or GPU has bf16 arithmetic and the products cost a fraction of float32's.
+for _name, _sizes in {"p64x8x2-beta2-keep": {}, "p96x12x2-beta2-keep": {"population": 96,
+                                                                       "elites": 12},
+                      "p128x16x2-beta2-keep": {"population": 128, "elites": 16},
+                      "p64x8x3-beta2-keep": {"iterations": 3},
+                      "p128x16x3": {"population": 128, "elites": 16, "iterations": 3,
+                                    "noise_beta": 0.0, "keep_elites": 0.0},
+                      "p64x8x3": {"iterations": 3, "noise_beta": 0.0, "keep_elites": 0.0},
+                      }.items():
+    CONFIGS[f"{_name}-bf16"] = sized(policy_guidance=False, precision="bfloat16", **_sizes)
+for _preset in ("realtime", "fast"):
+    CONFIGS[f"{_preset}-bf16"] = (_preset, {"precision": "bfloat16"})
+
 #: The configuration the plots star by default: the preset chosen for speed.
 MARK = "realtime"
 #: The latency budget the plots draw by default, ms per action: 50 plans a second.
@@ -133,7 +147,7 @@ FIELDS = [
     "noise_beta", "keep_elites", "policy_samples", "model_rows_per_action", "episodes",
     "max_steps", "actions_timed", "ms_per_action_mean", "ms_per_action_median", "return_mean",
     "return_std", "fraction_of_paper", "returns", "threads", "cpu_model", "load_average",
-    "git_revision", "torch_version",
+    "git_revision", "torch_version", "precision",
 ]
 
 
@@ -229,6 +243,7 @@ def measure(ckpt: Checkpoint, config: str, episodes: int, max_steps: int | None
         "return_mean": round(statistics.fmean(returns), 3),
         "return_std": round(statistics.pstdev(returns), 3),
         "returns": ";".join(f"{r:.3f}" for r in returns),
+        "precision": getattr(planner, "precision", "float32"),
     }
 
 

@@ -33,6 +33,7 @@ import torch
 
 from latentwrap.checkpoint.format import Checkpoint, load_checkpoint
 from latentwrap.checkpoint.schema import check_action_bounds
+from latentwrap.device import native_bf16
 from latentwrap.encoder import LatentEncoder
 from latentwrap.planner.guidance import PolicyGuidance
 from latentwrap.planner.rollout import BufferedRollout, discounted_returns
@@ -42,6 +43,20 @@ from latentwrap.planner.settings import check_memory, check_settings, preset_set
 from latentwrap.validation import check_bool, check_int
 
 __all__ = ["MPPIController"]
+
+
+PRECISIONS = ("float32", "bfloat16", "auto")
+
+
+def _rollout_precision(precision: Any, device: torch.device) -> str:
+    """``"float32"`` or ``"bfloat16"``: ``precision`` checked, ``"auto"`` resolved for
+    ``device`` (bf16 where it runs bf16 natively)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(map(repr, PRECISIONS))}, got "
+                         f"{precision!r}")
+    if precision == "auto":
+        return "bfloat16" if native_bf16(device) else "float32"
+    return precision
 
 
 def _as_checkpoint(ckpt: Any) -> Checkpoint:
@@ -90,6 +105,11 @@ class MPPIController:
         critic: A :class:`~latentwrap.planner.guidance.CriticFn`, ``(z, a) -> (q1, q2)`` (needs
             ``policy_guidance``); ``None`` uses the checkpoint's DDPG critic.
         device: ``"auto"`` picks CUDA when present, else CPU.
+        precision: The rollouts' arithmetic: ``"float32"``, ``"bfloat16"`` (the model's products
+            and activations in bf16, the returns summed in float32; several times faster where
+            the hardware runs bf16 natively, emulated and slower elsewhere), or ``"auto"``
+            (bf16 where :func:`latentwrap.device.native_bf16` says so). Encoding, sampling,
+            the refit and guidance stay float32.
         seed: Seed of the sampling generator; ``None`` draws a random one.
 
     Raises:
@@ -136,6 +156,7 @@ class MPPIController:
         critic: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
         | None = None,
         device: str | torch.device = "auto",
+        precision: str = "float32",
         seed: int | None = None,
     ) -> None:
         # Settings.
@@ -189,7 +210,9 @@ class MPPIController:
         self._low = torch.as_tensor(self.action_low, device=self.device)
         self._scale = torch.as_tensor((self.action_high - self.action_low) / 2, device=self.device)
         self._warned = False
-        self._rollout = BufferedRollout(self.model)
+        self.precision = _rollout_precision(precision, self.device)
+        self._rollout = BufferedRollout(
+            self.model, torch.bfloat16 if self.precision == "bfloat16" else None)
         self._sampler = ActionSampler(self.noise_beta, self.generator)
         self._memory = EliteMemory(round(self.keep_elites * self.elites))
         self._allocate(1)  # refuses sizes that cannot fit before anything of their size exists

@@ -83,12 +83,28 @@ class BufferedRollout:
     across steps, iterations and plans: at planning sizes, fresh multi-megabyte tensors per layer
     cost page faults and cache misses comparable to the matmuls themselves. Weights are read from
     the model at every call, never copied, so a model under training is always current.
+
+    With ``dtype=torch.bfloat16`` (``None``, the default, computes in the latents' own dtype)
+    the products and activations run in bf16 (the discounted sums
+    stay float32): several times faster where the hardware has bf16 arithmetic
+    (:func:`latentwrap.device.native_bf16`), at bf16's 8-bit mantissa. The weights are then cast
+    once and cast again only when a parameter changes (its memory or its version counter, which
+    every in-place update bumps: optimiser and EMA steps, ``load_state_dict``; a write through
+    ``param.data`` bypasses the counter and is not seen).
+
+    Args:
+        model: A plain ``mlp``-built :class:`WorldModel` (:meth:`supports`).
+        dtype: ``None`` or ``torch.bfloat16``.
     """
 
-    def __init__(self, model: WorldModel) -> None:
+    def __init__(self, model: WorldModel, dtype: torch.dtype | None = None) -> None:
+        if dtype not in (None, torch.bfloat16):
+            raise ValueError(f"dtype must be None or torch.bfloat16, got {dtype}")
         self.model = model
+        self.dtype = dtype
         self._rows = -1
         self._buffers: dict[str, Any] = {}
+        self._cast: dict[int, tuple[torch.Tensor, int, int, torch.Tensor]] = {}
 
     @staticmethod
     def supports(model: WorldModel) -> bool:
@@ -102,13 +118,13 @@ class BufferedRollout:
 
     def _allocate(self, rows: int, like: torch.Tensor) -> None:
         model = self.model
-        kw = {"device": like.device, "dtype": like.dtype}
+        kw = {"device": like.device, "dtype": self.dtype or like.dtype}
         za = model.latent_dim + model.action_dim
         self._buffers = {
             "za": torch.empty(rows, za, **kw),
             "z": torch.empty(rows, model.latent_dim, **kw),
             "r": torch.empty(rows, 1, **kw),
-            "returns": torch.empty(rows, **kw),
+            "returns": torch.empty(rows, device=like.device, dtype=like.dtype),
             "dynamics": [torch.empty(rows, w.shape[0], **kw)
                          for w, _ in _linear_layers(model.dynamics)[:-1]],
             "reward": [torch.empty(rows, w.shape[0], **kw)
@@ -117,6 +133,23 @@ class BufferedRollout:
         widest = max(b.shape[1] for b in (*self._buffers["dynamics"], *self._buffers["reward"]))
         self._buffers["scratch"] = torch.empty(rows, widest, **kw)
         self._rows = rows
+
+    def _in_dtype(self, tensor: torch.Tensor | None) -> torch.Tensor | None:
+        """``tensor`` in the rollout's dtype: itself without one, else a cast kept until the
+        parameter changes."""
+        if tensor is None or self.dtype is None or tensor.dtype == self.dtype:
+            return tensor
+        key = id(tensor)
+        cached = self._cast.get(key)
+        if (cached is None or cached[0] is not tensor or cached[1] != tensor.data_ptr()
+                or cached[2] != tensor._version):
+            cached = (tensor, tensor.data_ptr(), tensor._version,
+                      tensor.detach().to(self.dtype))
+            self._cast[key] = cached
+        return cached[3]
+
+    def _layers(self, net: torch.nn.Module) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
+        return [(self._in_dtype(w), self._in_dtype(b)) for w, b in _linear_layers(net)]
 
     @staticmethod
     def _mlp(layers: list, x: torch.Tensor, hidden: list[torch.Tensor], out: torch.Tensor,
@@ -142,12 +175,13 @@ class BufferedRollout:
         """
         n, p, h, _ = actions.shape
         rows, latent = n * p, z0.shape[1]
-        if rows != self._rows or self._buffers["za"].dtype != z0.dtype:
+        if (rows != self._rows or self._buffers["returns"].dtype != z0.dtype
+                or self._buffers["za"].device != z0.device):
             self._allocate(rows, z0)
         buf = self._buffers
         za, z, r, returns = buf["za"], buf["z"], buf["r"], buf["returns"]
-        dynamics = _linear_layers(self.model.dynamics)
-        reward = _linear_layers(self.model.reward_head)
+        dynamics = self._layers(self.model.dynamics)
+        reward = self._layers(self.model.reward_head)
         za.view(n, p, -1)[:, :, :latent] = z0.unsqueeze(1)
         flat = actions.view(rows, h, -1)
         returns.zero_()
@@ -158,4 +192,6 @@ class BufferedRollout:
             if t < h - 1 or last_latent:
                 self._mlp(dynamics, za, buf["dynamics"], z, buf["scratch"])
                 za[:, :latent] = z  # the prediction is fed back, never re-encoded
-        return returns, (z if last_latent else None)
+        if not last_latent:
+            return returns, None
+        return returns, (z if z.dtype == z0.dtype else z.to(z0.dtype))
