@@ -55,6 +55,14 @@ def test_preset_by_task(env: str, preset: str, duration: int, final: float, late
         preset, 1.0, final, duration, latent)
 
 
+def test_the_pipelines_dmc_prefix_is_the_librarys() -> None:
+    # spelled out in pretrain.config so that --help needs no torch; it must stay the same string
+    from latentwrap.envs.dmc import DMC_PREFIX
+    from pretrain import config
+
+    assert config.DMC_PREFIX == DMC_PREFIX
+
+
 def test_task_name_and_default_preset() -> None:
     assert task_name("dm_control/ball_in_cup-catch-v0") == "ball_in_cup-catch"
     assert task_name("Pendulum-v1") is None
