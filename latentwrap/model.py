@@ -70,8 +70,8 @@ class PixelEncoder(nn.Module):
         """Encodes a batch ``(B, C, H, W)`` of uint8 (or 0-255 float) frames."""
         if obs.shape[0] > self.chunk:
             return torch.cat([self(part) for part in obs.split(self.chunk)])
-        # Channels-last activations run oneDNN's convolutions about 1.4x faster on CPU (fp32,
-        # forward + backward; 2-4x with bf16 autocast); the weights keep the default layout.
+        # Channels-last activations are the layout oneDNN's CPU convolutions run fastest in
+        # (forward and backward, fp32 and bf16); the weights keep the default layout.
         x = (obs.float() / 255.0 - 0.5).contiguous(memory_format=torch.channels_last)
         return self.head(self.convs(x))
 
