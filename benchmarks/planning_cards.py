@@ -53,7 +53,7 @@ HORIZONS = (1, 2, 4, 6, 8, 10, 12, 16, 20)
 
 #: The columns that make two rows the same plan.
 _SIZES = ("horizon", "population", "elites", "iterations", "noise_beta", "keep_elites",
-          "policy_samples")
+          "policy_samples", "precision")
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
@@ -78,7 +78,8 @@ def label(row: dict[str, str]) -> str:
     guided = int(row["policy_samples"]) > 0
     kind = "guided plan" if guided else "unguided plan"
     name = f"`{config}`" if config in ("paper", "fast", "realtime") else config
-    return f"{kind} {name}"
+    bf16 = " (bf16 rollouts)" if row.get("precision") == "bfloat16" else ""
+    return f"{kind} {name}{bf16}"
 
 
 def controllers(task: str, pareto: Path = PARETO) -> list[dict[str, Any]]:
@@ -94,6 +95,7 @@ def controllers(task: str, pareto: Path = PARETO) -> list[dict[str, Any]]:
                         "return": float(r["return_mean"]), "std": float(r["return_std"]),
                         "episodes": int(r["episodes"]),
                         "guided": r["config"] == "actor" or int(r["policy_samples"]) > 0,
+                        "bf16": r.get("precision") == "bfloat16",
                         "revision": r["git_revision"], "load": r["load_average"],
                         "sizes": tuple(r.get(k) for k in _SIZES)})
     return out
@@ -175,6 +177,8 @@ def same_starts_table(tasks: list[str], pareto: Path = PARETO, *, condensed: boo
         order = {"actor": 0}
         for r in sorted(shown, key=lambda r: (r["latent"], order.get(r["config"], 1), -r["ms"])):
             needs = "actor and critic" if r["guided"] else "nothing"
+            if r.get("bf16"):
+                needs = "bf16 arithmetic" if needs == "nothing" else f"{needs}, bf16 arithmetic"
             frac_actor = f"{r['return'] / actor:.2f}" if actor else "-"
             frac_paper = f"{r['return'] / paper:.2f}" if paper and r["latent"] == "dynamics" \
                 else "-"
