@@ -18,7 +18,12 @@ committed files:
   openloop``: under the ``realtime`` plan and under random actions);
 - the controllers: ``results/mppi_pareto/NAME/mppi_pareto.csv`` and
   ``results/mppi_pareto/TASK/mppi_pareto.csv`` (``benchmarks/mppi_pareto.py``: episode ``i``
-  from ``env.reset(seed=i)`` for every row, so the rows of both latents share their starts).
+  from ``env.reset(seed=i)`` for every row, so the rows of both latents share their starts);
+- the other training seeds (the index's ``seeds_run`` beyond the shipped one): each seed's run
+  beside the shipped one, ``results/zoo/NAME/dynamics-seed<S>/`` (its CSVs; its checkpoint is
+  not shipped), with its plans on the same starts in ``plans/mppi_pareto.csv`` there
+  (``benchmarks/mppi_pareto.py results/zoo/NAME/dynamics-seed<S> --out
+  results/zoo/NAME/dynamics-seed<S>/plans``).
 
 ``python benchmarks/zoo_cards.py cards`` writes these cards with the others, both tables into
 ``docs/planning.md``, and redraws every plot of ``results/mppi_pareto/`` from its CSV.
@@ -222,6 +227,132 @@ def summary(tasks: list[str], pareto: Path = PARETO) -> str:
     return text
 
 
+def seed_runs(e: dict[str, Any]) -> dict[int, Path]:
+    """Every training seed of a planning latent's index record ``e`` and its run folder: the
+    shipped seed's is ``e["run"]``, each other seed of ``e["seeds_run"]`` sits beside it under
+    the same name with its own seed. The shipped seed comes first.
+
+    Example:
+        >>> runs = seed_runs({"run": "results/zoo/a-dynamics/dynamics-seed1", "seed": 1,
+        ...                   "seeds_run": [1, 2]})
+        >>> {s: p.relative_to(ROOT).as_posix() for s, p in runs.items()}
+        {1: 'results/zoo/a-dynamics/dynamics-seed1', 2: 'results/zoo/a-dynamics/dynamics-seed2'}
+    """
+    shipped = ROOT / e["run"]
+    stem = shipped.name.rsplit("-seed", 1)[0]
+    runs = {e.get("seed"): shipped}
+    for seed in e.get("seeds_run") or []:
+        runs.setdefault(seed, shipped.parent / f"{stem}-seed{seed}")
+    return runs
+
+
+def eval_curve(run: Path) -> dict[int, float]:
+    """``{env_step: planning return}`` of a run's training evaluations (empty where none)."""
+    table = run / "eval.csv"
+    return {int(r["env_step"]): float(r["eval_return"])
+            for r in (_read_csv(table) if table.exists() else [])}
+
+
+def seed_plans(name: str, e: dict[str, Any], pareto: Path = PARETO
+               ) -> dict[int, dict[str, dict[str, str]]]:
+    """Each training seed's plans on the same starts, ``{seed: {config: CSV row}}``: the shipped
+    seed's from ``pareto/NAME/mppi_pareto.csv``, another seed's from its run's
+    ``plans/mppi_pareto.csv`` (empty where not measured)."""
+    out = {}
+    for seed, run in seed_runs(e).items():
+        table = pareto / name / "mppi_pareto.csv" if seed == e.get("seed") \
+            else run / "plans" / "mppi_pareto.csv"
+        out[seed] = {r["config"]: r for r in (_read_csv(table) if table.exists() else [])}
+    return out
+
+
+def _shown(path: Path) -> str:
+    """``path`` as the docs name it: from the repository's root where it lies inside it."""
+    return path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.as_posix()
+
+
+def _mean_range(values: list[float]) -> str:
+    """``"650.0 (600.0-700.0)"``: the mean over seeds and their range."""
+    return f"{sum(values) / len(values):.1f} ({min(values):.1f}-{max(values):.1f})"
+
+
+def seeds_section(name: str, e: dict[str, Any], pareto: Path = PARETO) -> list[str]:
+    """The card's lines on the training seeds: each seed's planning return against env steps,
+    and each controller measured on every seed on the same starts, with the mean over the seeds
+    and their range; empty where one seed was run."""
+    runs = seed_runs(e)
+    if len(runs) < 2:
+        return []
+    shipped = e.get("seed")
+    others = [s for s in runs if s != shipped]
+    curves = {s: eval_curve(run) for s, run in runs.items()}
+    heads = [f"seed {s}" + (" (shipped)" if s == shipped else "") for s in runs]
+    lines = ["### Seeds", "",
+             f"{len(runs)} seeds were trained with the same command but its seed; seed "
+             f"{shipped} ships. The other{'s' if len(others) > 1 else ''}' files (not "
+             f"{'their checkpoints' if len(others) > 1 else 'its checkpoint'}) are in "
+             + ", ".join(f"`{_shown(runs[s])}/`" for s in others) + ".", ""]
+    missing = [s for s in others if not curves[s]]
+    if missing:
+        lines += [f"Seed {', '.join(map(str, missing))}: no results found.", ""]
+    steps = sorted(set().union(*curves.values()))
+    lines += ["| env step | " + " | ".join(heads) + " | mean (range) |",
+              "| --- | " + " | ".join("---" for _ in heads) + " | --- |"]
+    for step in steps:
+        got = [curves[s].get(step) for s in runs]
+        spread = _mean_range([v for v in got if v is not None]) if None not in got else "-"
+        lines.append(f"| {step:,} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in got)
+                     + f" | {spread} |")
+    plans = seed_plans(name, e, pareto)
+    common = [c for c in plans[shipped] if all(c in plans[s] for s in others)]
+    if common:
+        episodes = sorted({plans[s][c]["episodes"] for s in runs for c in common})
+        lines += ["", f"On the same starts ({', '.join(episodes)} greedy episodes, episode `i` "
+                  "from `env.reset(seed=i)`, one thread, batch 1): each seed's mean return.", "",
+                  "| controller | ms per action (mean over seeds) | " + " | ".join(heads)
+                  + " | mean (range) |",
+                  "| --- | --- | " + " | ".join("---" for _ in heads) + " | --- |"]
+        for config in sorted(common, key=lambda c: -float(plans[shipped][c][
+                "ms_per_action_mean"])):
+            got = [float(plans[s][config]["return_mean"]) for s in runs]
+            ms = sum(float(plans[s][config]["ms_per_action_mean"]) for s in runs) / len(runs)
+            lines.append(f"| {label(plans[shipped][config])} | {ms:.1f} | "
+                         + " | ".join(f"{v:.1f}" for v in got) + f" | {_mean_range(got)} |")
+    return lines + [""]
+
+
+def seeds_table(names: list[str], index: dict[str, Any], pareto: Path = PARETO) -> str:
+    """``docs/planning.md``'s table of the planning latents trained with several seeds: per
+    latent and controller measured on every seed, each seed's mean return on the same starts,
+    and the training's last evaluation of each seed."""
+    lines = ["| latent | controller | each seed's return | mean (range) |",
+             "| --- | --- | --- | --- |"]
+    for name in names:
+        e = index[name]
+        runs = seed_runs(e)
+        if len(runs) < 2:
+            continue
+        last = []
+        for run in runs.values():
+            curve = eval_curve(run)
+            at = max((s for s in curve if s <= e["env_steps"]), default=None)
+            last.append(None if at is None else curve[at])
+        if None not in last:
+            lines.append(f"| `{name}` | training's last evaluation (collection planner) | "
+                         + ", ".join(f"{v:.1f}" for v in last) + f" | {_mean_range(last)} |")
+        plans = seed_plans(name, e, pareto)
+        shipped = e.get("seed")
+        for config, r in sorted(plans[shipped].items(),
+                                key=lambda kv: -float(kv[1]["ms_per_action_mean"])):
+            if all(config in plans[s] for s in runs):
+                got = [float(plans[s][config]["return_mean"]) for s in runs]
+                lines.append(f"| `{name}` | {label(r)} | " + ", ".join(f"{v:.1f}" for v in got)
+                             + f" | {_mean_range(got)} |")
+    if len(lines) == 2:
+        return "Not measured yet: one training seed per planning latent."
+    return "\n".join(lines)
+
+
 def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
          ) -> dict[str, Any]:
     """Writes ``NAME.md`` and ``NAME.png`` of planning latent ``name`` into ``cards_dir``;
@@ -229,7 +360,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
     task = task_of(name)
     run = ROOT / e["run"]
     results = ROOT / "results" / "zoo" / name
-    curve = {int(r["env_step"]): float(r["eval_return"]) for r in _read_csv(run / "eval.csv")}
+    curve = eval_curve(run)
     config = _load_json(run / "config.json")
     prov = _load_json(run / "provenance.json").get("segments", [])
     wall = sum(s.get("wall_time_s", 0.0) for s in prov)
@@ -255,7 +386,8 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
              f"{config.get('eval_every', 0):,} env steps.", "",
              "| env step | planning return |", "| --- | --- |"]
     lines += [f"| {s:,} | {curve[s]:.1f} |" for s in sorted(curve)]
-    lines += ["", "## The model: open-loop prediction over the plan horizon", ""]
+    lines += [""] + seeds_section(name, e, pareto)
+    lines += ["## The model: open-loop prediction over the plan horizon", ""]
     openloop = results / "openloop.csv"
     if openloop.exists():
         meta = _load_json(results / "openloop.json")
@@ -289,7 +421,9 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
     lines += ["", "Written by `python benchmarks/zoo_cards.py cards` from the files named above."]
     cards_dir.mkdir(parents=True, exist_ok=True)
     (cards_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
-    plot(cards_dir / f"{name}.png", curve, openloop, e["env_steps"])
+    others = {s: eval_curve(r) for s, r in seed_runs(e).items() if s != e.get("seed")}
+    plot(cards_dir / f"{name}.png", curve, openloop, e["env_steps"],
+         shipped_seed=e.get("seed"), others={s: c for s, c in others.items() if c})
     ours = [r for r in rows if r["latent"] == "dynamics"]
     realtime = next((r for r in ours if r["config"] == "realtime"), None)
     return {"eval_return": None if at is None else round(curve[at], 1),
@@ -299,8 +433,11 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
             "realtime_ms": None if realtime is None else round(realtime["ms"], 1)}
 
 
-def plot(out: Path, curve: dict[int, float], openloop: Path, shipped: int) -> None:
-    """The card's figure: the planning return against env steps, the open-loop cosine."""
+def plot(out: Path, curve: dict[int, float], openloop: Path, shipped: int,
+         shipped_seed: int | None = None, others: dict[int, dict[int, float]] | None = None
+         ) -> None:
+    """The card's figure: the planning return against env steps (the shipped seed's, and each
+    of ``others``, the seeds not shipped), the open-loop cosine."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -308,7 +445,12 @@ def plot(out: Path, curve: dict[int, float], openloop: Path, shipped: int) -> No
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     xs = sorted(curve)
-    axes[0].plot(xs, [curve[s] for s in xs], marker="o", label="greedy plan")
+    seed = "" if not others else f", seed {shipped_seed} (shipped)"
+    axes[0].plot(xs, [curve[s] for s in xs], marker="o", label=f"greedy plan{seed}")
+    for other, points in sorted((others or {}).items()):
+        steps = sorted(points)
+        axes[0].plot(steps, [points[s] for s in steps], marker=".", ls="--",
+                     label=f"seed {other} (not shipped)")
     axes[0].axvline(shipped, color="k", ls=":", lw=1, label="shipped checkpoint")
     axes[0].set(title="training (TCRL-dynamics)", xlabel="env steps", ylabel="eval return")
     axes[0].legend(fontsize=7)

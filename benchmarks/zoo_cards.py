@@ -527,6 +527,9 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md",
                   planning_cards.same_starts_table(measured, condensed=True))
     replace_block(docs / "planning.md", "ddpg-plans",
                   planning_cards.ddpg_plans_table(planning_cards.ddpg_measured()))
+    replace_block(docs / "planning.md", "planning-seeds", planning_cards.seeds_table(
+        [n for n, e in index["latents"].items() if e.get("mode") == "dynamics"],
+        index["latents"]))
     replace_block(readme, "planning-summary", wrap(planning_cards.summary(measured)))
     print("docs/zoo.md, docs/results.md, docs/planning.md, README.md")
     return index

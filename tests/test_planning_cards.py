@@ -107,6 +107,56 @@ def test_a_card_names_its_training_planner_and_every_section(pareto: Path,
     assert (tmp_path / "cards" / "walk-dynamics.png").stat().st_size > 0
 
 
+def write_run(run: Path, curve: dict[int, float]) -> None:
+    """A training run's files as the card reads them (``benchmarks/learning.py``)."""
+    run.mkdir(parents=True)
+    (run / "eval.csv").write_text("env_step,eval_return\n" + "".join(
+        f"{step},{ret}\n" for step, ret in curve.items()))
+    (run / "config.json").write_text(json.dumps({"eval_episodes": 3, "eval_every": 10000}))
+    (run / "provenance.json").write_text(json.dumps({"segments": []}))
+
+
+def test_a_second_seed_shows_its_curve_and_its_plans_beside_the_shipped_one(
+        pareto: Path, tmp_path: Path) -> None:
+    zoo = tmp_path / "zoo" / "walk-dynamics"
+    write_run(zoo / "dynamics-seed1", {10000: 100.0, 20000: 650.5})
+    write_run(zoo / "dynamics-seed2", {10000: 80.0, 20000: 550.5})
+    write_rows(zoo / "dynamics-seed2" / "plans", [row("realtime", 14.0, 600.0),
+                                                  row("paper", 610.0, 720.0)])
+    entry = {"env_id": "dm_control/walk-v0", "action_repeat": 4, "env_steps": 20000, "seed": 1,
+             "seeds_run": [1, 2], "run": str(zoo / "dynamics-seed1")}
+    planning_cards.card("walk-dynamics", entry, tmp_path / "cards", pareto)
+    text = (tmp_path / "cards" / "walk-dynamics.md").read_text()
+    assert "### Seeds" in text and "seed 1 ships" in text
+    assert "| 20,000 | 650.5 | 550.5 | 600.5 (550.5-650.5) |" in text
+    # the plans measured on both seeds, each seed's return (the shipped one's from its CSV)
+    assert "| unguided plan `paper` | 605.0 | 700.0 | 720.0 | 710.0 (700.0-720.0) |" in text
+    assert "| unguided plan `realtime` | 13.0 | 680.0 | 600.0 | 640.0 (600.0-680.0) |" in text
+    assert "p64x8x2-beta2-keep |" not in text.split("### Seeds")[1].split("## The model")[0]
+    table = planning_cards.seeds_table(["walk-dynamics"], {"walk-dynamics": entry}, pareto)
+    assert table.splitlines()[2:] == [
+        "| `walk-dynamics` | training's last evaluation (collection planner) | 650.5, 550.5 | "
+        "600.5 (550.5-650.5) |",
+        "| `walk-dynamics` | unguided plan `paper` | 700.0, 720.0 | 710.0 (700.0-720.0) |",
+        "| `walk-dynamics` | unguided plan `realtime` | 680.0, 600.0 | 640.0 (600.0-680.0) |"]
+
+
+def test_a_seed_without_results_is_named_and_one_seed_has_no_seeds_section(
+        pareto: Path, tmp_path: Path) -> None:
+    zoo = tmp_path / "zoo" / "walk-dynamics"
+    write_run(zoo / "dynamics-seed1", {10000: 100.0})
+    entry = {"env_id": "dm_control/walk-v0", "action_repeat": 4, "env_steps": 10000, "seed": 1,
+             "seeds_run": [1, 3], "run": str(zoo / "dynamics-seed1")}
+    planning_cards.card("walk-dynamics", entry, tmp_path / "cards", pareto)
+    text = (tmp_path / "cards" / "walk-dynamics.md").read_text()
+    assert "Seed 3: no results found." in text and "| 10,000 | 100.0 | - | - |" in text
+    single = {**entry, "seeds_run": [1]}
+    planning_cards.card("walk-dynamics", single, tmp_path / "one", pareto)
+    assert "### Seeds" not in (tmp_path / "one" / "walk-dynamics.md").read_text()
+    assert planning_cards.seeds_table(["walk-dynamics"], {"walk-dynamics": single}, pareto
+                                      ).startswith("Not measured yet")
+
+
 def test_a_controller_within_two_percent_of_the_best_wins_by_its_cost(tmp_path: Path) -> None:
     # a plan 0.5% above the actor at 40x its cost is within the spread: the actor is the pick
     write_rows(tmp_path / "spin", [row("actor", 0.3, 800.0), row("realtime", 12.0, 804.0, 16)])

@@ -241,6 +241,9 @@ def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
     names = planning_cards.ddpg_measured()
     assert names == ["cartpole-swingup", "cheetah-run", "reacher-easy", "walker-walk"]
     assert block == planning_cards.ddpg_plans_table(names)
+    seeds = planning.split("<!-- planning-seeds -->\n", 1)[1].split("\n<!-- /planning-seeds -->")[0]
+    assert seeds == planning_cards.seeds_table(
+        [n for n, e in recorded.items() if e.get("mode") == "dynamics"], recorded)
 
 
 def _sac_run(directory: Path, variant: str, seed: int, returns: list[float],
