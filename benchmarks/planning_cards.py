@@ -266,6 +266,29 @@ def seed_plans(name: str, e: dict[str, Any], pareto: Path = PARETO
     return out
 
 
+def _revisions(prov: list[dict[str, Any]]) -> str:
+    """The git revisions of a run's segments, each once, in order: ``"ae083ee"``."""
+    return ", ".join(dict.fromkeys(seg["git_revision"] for seg in prov))
+
+
+def _wall(prov: list[dict[str, Any]]) -> str:
+    """A run's wall time over its segments, in words; where a segment was stopped before it
+    could record its time (and was resumed), the sum of the others is a lower bound.
+
+    Example:
+        >>> _wall([{"wall_time_s": 600.0}])
+        '10 minutes of wall time'
+        >>> _wall([{}, {"wall_time_s": 929.4}])
+        'at least 15 minutes of wall time over 2 segments, one stopped and resumed'
+    """
+    wall = sum(seg.get("wall_time_s", 0.0) for seg in prov)
+    stopped = sum("wall_time_s" not in seg for seg in prov)
+    if not stopped:
+        return f"{wall / 60:.0f} minutes of wall time"
+    what = "one stopped and resumed" if stopped == 1 else f"{stopped} stopped and resumed"
+    return f"at least {wall / 60:.0f} minutes of wall time over {len(prov)} segments, {what}"
+
+
 def _shown(path: Path) -> str:
     """``path`` as the docs name it: from the repository's root where it lies inside it."""
     return path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.as_posix()
@@ -287,10 +310,19 @@ def seeds_section(name: str, e: dict[str, Any], pareto: Path = PARETO) -> list[s
     others = [s for s in runs if s != shipped]
     curves = {s: eval_curve(run) for s, run in runs.items()}
     heads = [f"seed {s}" + (" (shipped)" if s == shipped else "") for s in runs]
+    trained = []
+    for seed in others:
+        prov = _load_json(runs[seed] / "provenance.json").get("segments", [])
+        if prov:
+            trained.append(f"seed {seed}: git revision {_revisions(prov)} on "
+                           f"{', '.join(sorted({seg['machine'] for seg in prov}))}, "
+                           f"{_wall(prov)}")
     lines = ["### Seeds", "",
-             f"{len(runs)} seeds were trained with the same command but its seed; seed "
-             f"{shipped} ships. The other{'s' if len(others) > 1 else ''}' files (not "
-             f"{'their checkpoints' if len(others) > 1 else 'its checkpoint'}) are in "
+             f"{len(runs)} seeds were trained, each by the same command with its own `--seed`"
+             + (f" ({'; '.join(trained)})" if trained else "") + f"; seed {shipped} ships. "
+             f"The files of seed{'s' if len(others) > 1 else ''} "
+             f"{', '.join(map(str, others))}, but not the checkpoint"
+             f"{'s' if len(others) > 1 else ''}, are in "
              + ", ".join(f"`{_shown(runs[s])}/`" for s in others) + ".", ""]
     missing = [s for s in others if not curves[s]]
     if missing:
@@ -308,15 +340,14 @@ def seeds_section(name: str, e: dict[str, Any], pareto: Path = PARETO) -> list[s
     if common:
         episodes = sorted({plans[s][c]["episodes"] for s in runs for c in common})
         lines += ["", f"On the same starts ({', '.join(episodes)} greedy episodes, episode `i` "
-                  "from `env.reset(seed=i)`, one thread, batch 1): each seed's mean return.", "",
-                  "| controller | ms per action (mean over seeds) | " + " | ".join(heads)
-                  + " | mean (range) |",
-                  "| --- | --- | " + " | ".join("---" for _ in heads) + " | --- |"]
+                  "from `env.reset(seed=i)`, one thread, batch 1): each seed's mean return (the "
+                  "shipped seed's milliseconds are in the table below).", "",
+                  "| controller | " + " | ".join(heads) + " | mean (range) |",
+                  "| --- | " + " | ".join("---" for _ in heads) + " | --- |"]
         for config in sorted(common, key=lambda c: -float(plans[shipped][c][
                 "ms_per_action_mean"])):
             got = [float(plans[s][config]["return_mean"]) for s in runs]
-            ms = sum(float(plans[s][config]["ms_per_action_mean"]) for s in runs) / len(runs)
-            lines.append(f"| {label(plans[shipped][config])} | {ms:.1f} | "
+            lines.append(f"| {label(plans[shipped][config])} | "
                          + " | ".join(f"{v:.1f}" for v in got) + f" | {_mean_range(got)} |")
     return lines + [""]
 
@@ -363,7 +394,6 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
     curve = eval_curve(run)
     config = _load_json(run / "config.json")
     prov = _load_json(run / "provenance.json").get("segments", [])
-    wall = sum(s.get("wall_time_s", 0.0) for s in prov)
     planner = config.get("planner") or {}
     at = max((s for s in curve if s <= e["env_steps"]), default=None)
     lines = [f"# {name}", "",
@@ -378,8 +408,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path, pareto: Path = PARETO
              f"`--mode dynamics`, seed {e.get('seed')}, every action planned by MPPI with "
              f"{json.dumps(planner) if planner else 'the paper setting'} (collection and the "
              f"greedy evaluations alike): `{prov[0]['command'] if prov else '?'}` at git "
-             f"revision {', '.join(s['git_revision'] for s in prov) or '?'}, "
-             f"{wall / 60:.0f} minutes of wall time on "
+             f"revision {_revisions(prov) or '?'}, {_wall(prov)} on "
              f"{', '.join(sorted({s['machine'] for s in prov})) or '?'} at "
              f"{', '.join(sorted({str(s.get('cores', '?')) for s in prov}))} core(s), "
              f"{config.get('eval_episodes', '?')} greedy evaluation episodes every "

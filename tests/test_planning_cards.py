@@ -130,8 +130,8 @@ def test_a_second_seed_shows_its_curve_and_its_plans_beside_the_shipped_one(
     assert "### Seeds" in text and "seed 1 ships" in text
     assert "| 20,000 | 650.5 | 550.5 | 600.5 (550.5-650.5) |" in text
     # the plans measured on both seeds, each seed's return (the shipped one's from its CSV)
-    assert "| unguided plan `paper` | 605.0 | 700.0 | 720.0 | 710.0 (700.0-720.0) |" in text
-    assert "| unguided plan `realtime` | 13.0 | 680.0 | 600.0 | 640.0 (600.0-680.0) |" in text
+    assert "| unguided plan `paper` | 700.0 | 720.0 | 710.0 (700.0-720.0) |" in text
+    assert "| unguided plan `realtime` | 680.0 | 600.0 | 640.0 (600.0-680.0) |" in text
     assert "p64x8x2-beta2-keep |" not in text.split("### Seeds")[1].split("## The model")[0]
     table = planning_cards.seeds_table(["walk-dynamics"], {"walk-dynamics": entry}, pareto)
     assert table.splitlines()[2:] == [
