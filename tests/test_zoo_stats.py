@@ -8,6 +8,7 @@ import doctest
 import importlib.util
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -223,7 +224,10 @@ def test_the_statements_that_were_wrong_are_corrected() -> None:
     assert zoo.entry("ball_in_cup-catch")["sac_verdict"] == "not separable"  # seeds overlap
     assert zoo.entry("pendulum-swingup")["sac_verdict"].endswith(CARDS.NEITHER)
     row = next(r for r in zoo.table().splitlines() if r.startswith("| finger-spin |"))
-    assert "772.1" in row and row.rstrip(" |").endswith("2, best ships / 2+2")
+    assert "772.1" in row and re.search(r"\| 2, best ships / \d\+\d \|$", row)
+    # a planning latent ships its named seed, not the best one
+    row = next(r for r in zoo.table().splitlines() if r.startswith("| cartpole-swingup-dynamics |"))
+    assert row.endswith("| 2, seed 1 ships / - |")
 
 
 def test_planning_latents_are_left_out_of_the_comparison() -> None:

@@ -186,10 +186,18 @@ def _verdict(e: dict[str, Any]) -> str:
 
 
 def _seeds(e: dict[str, Any]) -> str:
-    """The table's ``seeds`` cell: pretraining seeds run (the best one ships where several ran)
-    and SAC runs on raw states + on the latent."""
+    """The table's ``seeds`` cell: pretraining seeds run (where several ran, a DDPG latent ships
+    the best one, a planning latent the one it names) and SAC runs on raw states + on the latent.
+
+    Example:
+        >>> _seeds({"seed": 2, "seeds_run": [1, 2], "sac_runs": [5, 5]})
+        '2, best ships / 5+5'
+        >>> _seeds({"seed": 1, "seeds_run": [1, 2], "mode": "dynamics"})
+        '2, seed 1 ships / -'
+    """
     pretraining = len(e.get("seeds_run") or [e.get("seed")])
-    text = f"{pretraining}, best ships" if pretraining > 1 else f"{pretraining}"
+    shipped = f"seed {e.get('seed')}" if e.get("mode") == "dynamics" else "best"
+    text = f"{pretraining}, {shipped} ships" if pretraining > 1 else f"{pretraining}"
     runs = e.get("sac_runs")
     return text + " / " + ("-" if not runs else f"{runs[0]}+{runs[1]}")
 
@@ -200,7 +208,7 @@ def table() -> str:
     latent) beside the authors' mean at the same budget, SAC on raw states / on the latent at
     50k env steps (mean final return), the verdict on the latent against raw states with the
     difference of means and its 95% bootstrap interval (its card says why), and how many seeds
-    stand behind the figures: pretraining seeds run (the best ships) / SAC runs raw+latent."""
+    stand behind the figures: pretraining seeds run (which one ships) / SAC runs raw+latent."""
     head = ["name", "kind", "env id", "env steps", "TCRL return", "authors' mean (at)",
             "SAC raw / latent (50k)", "latent vs raw: latent - raw [95% CI]",
             "seeds: TCRL / SAC raw+latent"]
