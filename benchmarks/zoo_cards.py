@@ -156,14 +156,17 @@ def sac_curves(path: Path) -> dict[str, dict[int, list[float]]]:
     return curves
 
 
-def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "results" / "zoo"
+def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "results" / "zoo",
+                *, paired: bool = False
                 ) -> tuple[dict[str, Any] | None, dict[str, dict[int, list[float]]]]:
     """The SAC comparison behind a card, as ``(facts, curves)``: one file pair (the entry's
     ``sac`` path, or ``results/zoo/NAME/sac.csv``), or one pair per variant and seed in
     ``results/zoo/NAME/sac/`` as ``zoo_measure.py --what sac`` writes them. A run without
     ``finished`` in its JSON (in flight, or stopped) is left out, and so is a latent run whose
     checkpoint (env steps, eval return) is not the entry's: rerun it after replacing a latent.
-    ``facts["copied"]`` names the earlier results that raw-state runs were copied from."""
+    ``facts["copied"]`` names the earlier results that raw-state runs were copied from.
+    ``paired``: only the seeds finished on both inputs, so that each side has as many runs and
+    the same seeds; ``facts["waiting"]`` lists the runs left out until their twin finishes."""
     results = zoo_results / name
     single = ROOT / e["sac"] if e.get("sac") else results / "sac.csv"
     if single.exists():
@@ -177,6 +180,14 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
 
     metas = [m for path in sorted((results / "sac").glob("*.json"))
              if (m := load_json(path) or {}).get("finished") and current(m)]
+    waiting = []
+    if paired:
+        done = {v: {r["seed"] for m in metas for r in m["runs"] if r["variant"] == v}
+                for v in ("raw", "latent")}
+        both = done["raw"] & done["latent"]
+        waiting = sorted(((r["variant"], r["seed"]) for m in metas for r in m["runs"]
+                          if r["seed"] not in both), key=lambda vs: (vs[1], vs[0]))
+        metas = [m for m in metas if all(r["seed"] in both for r in m["runs"])]
     if not metas:
         return None, {}
     curves: dict[str, dict[int, list[float]]] = {}
@@ -199,7 +210,8 @@ def sac_results(name: str, e: dict[str, Any], zoo_results: Path = ROOT / "result
         "seeds": sorted({r["seed"] for r in runs}), "runs": runs, "summary": summary,
         "command": f"python benchmarks/zoo_measure.py {name} --what sac",
         "git_revision": ", ".join(dict.fromkeys(m["git_revision"] for m in metas)),
-        "machine": ", ".join(dict.fromkeys(m["machine"] for m in metas)), "copied": {}})
+        "machine": ", ".join(dict.fromkeys(m["machine"] for m in metas)), "copied": {},
+        "waiting": waiting})
     for m in metas:  # runs copied from an earlier result (zoo_measure.py --sac-from)
         if m.get("copied_from"):
             source = facts["copied"].setdefault(m["copied_from"], {
@@ -331,7 +343,7 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
     lines += [""]
 
     lines += ["## For agents: SB3 SAC on raw states and on this latent", ""]
-    sac, curves = sac_results(name, e)
+    sac, curves = sac_results(name, e, paired=True)
     random = load_json(ROOT / "results" / "random" / f"{task}-repeat{e['action_repeat']}.json")
     random_text = "not measured yet" if random is None else f"{random['mean']:.1f}"
     complete = sac is not None and all(
@@ -347,7 +359,10 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
                       f" The raw-state runs of seeds {c['seeds']} are copied from `{source}` "
                       f"(`{c['command']}` at {c['git_revision']} on {c['machine']}): runs on raw "
                       "states do not depend on the latent."
-                      for source, c in sac.get("copied", {}).items()),
+                      for source, c in sac.get("copied", {}).items())
+                  + ("" if not sac["waiting"] else " Left out until the run of the same seed "
+                     "on the other input finishes: " + ", ".join(
+                         f"{v} seed {seed}" for v, seed in sac["waiting"]) + "."),
                   "",
                   "| observations | final return (mean +/- std over seeds) | mean over "
                   "evaluations | each seed's final return |", "| --- | --- | --- | --- |",
@@ -568,7 +583,7 @@ def judged(index: dict[str, Any]) -> dict[str, Any]:
     for name, e in index["latents"].items():
         if e.get("mode") == "dynamics":
             continue
-        sac, _ = sac_results(name, e)
+        sac, _ = sac_results(name, e, paired=True)
         random = load_json(ROOT / "results" / "random"
                            / f"{task_of(e['env_id'])}-repeat{e['action_repeat']}.json")
         if sac is None or random is None or not (finals(sac, "raw") and finals(sac, "latent")):
@@ -702,7 +717,7 @@ def judged_section(j: dict[str, Any], index: dict[str, Any]) -> str:
 
 def sac_seeds(name: str, index: dict[str, Any]) -> list[int]:
     """The SAC seeds behind ``name``'s comparison."""
-    sac, _ = sac_results(name, index["latents"][name])
+    sac, _ = sac_results(name, index["latents"][name], paired=True)
     return [] if sac is None else sac["seeds"]
 
 

@@ -291,6 +291,29 @@ def test_the_sac_comparison_is_put_together_from_one_file_pair_per_run(tmp_path:
     assert set(facts["summary"]) == {"raw", "latent"}
 
 
+def test_a_paired_comparison_keeps_the_seeds_finished_on_both_inputs(tmp_path: Path) -> None:
+    sac_results = _cards_module().sac_results
+    runs = tmp_path / "task" / "sac"
+    for seed, (raw, latent) in enumerate([(100.0, 600.0), (200.0, 700.0)], start=1):
+        _sac_run(runs, "raw", seed, [raw])
+        _sac_run(runs, "latent", seed, [latent])
+    _sac_run(runs, "raw", 3, [900.0])  # its latent twin has not finished
+    _sac_run(runs, "latent", 4, [0.0])
+    _sac_run(runs, "raw", 4, [50.0], finished=False)
+    facts, curves = sac_results("task", {}, tmp_path, paired=True)
+    assert facts["seeds"] == [1, 2] and facts["waiting"] == [("raw", 3), ("latent", 4)]
+    assert facts["summary"]["raw"]["final_mean"] == 150.0
+    assert facts["summary"]["latent"]["final_mean"] == 650.0
+    assert curves == {"raw": {5000: [100.0, 200.0]}, "latent": {5000: [600.0, 700.0]}}
+    # unpaired, every finished run counts
+    facts, _ = sac_results("task", {}, tmp_path)
+    assert facts["seeds"] == [1, 2, 3, 4] and facts["summary"]["raw"]["seeds"] == 3
+    # with no seed finished on both inputs there is no comparison yet
+    for stem in ("raw-seed1", "raw-seed2"):
+        (runs / f"{stem}.json").unlink()
+    assert sac_results("task", {}, tmp_path, paired=True) == (None, {})
+
+
 def _measure_module(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location("zoo_measure",

@@ -186,13 +186,17 @@ DDPG = [n for n in zoo.names() if zoo.kind(n) == "ddpg"]
 
 
 def _committed(name: str) -> tuple[list[float], list[float], float]:
-    """The final return of each committed SAC run (raw, latent) and the random baseline, read
-    from the result files directly."""
+    """The final return of each committed SAC run (raw, latent) of the seeds finished on both
+    inputs, and the random baseline, read from the result files directly."""
     e = zoo.entry(name)
-    finals: dict[str, list[float]] = {"raw": [], "latent": []}
+    by_seed: dict[str, dict[int, float]] = {"raw": {}, "latent": {}}
     for path in sorted((ROOT / "results" / "zoo" / name / "sac").glob("*.json")):
-        run = json.loads(path.read_text())["runs"][0]
-        finals[run["variant"]].append(run["final_eval_return"])
+        meta = json.loads(path.read_text())
+        run = meta["runs"][0]
+        if meta.get("finished"):
+            by_seed[run["variant"]][run["seed"]] = run["final_eval_return"]
+    both = sorted(by_seed["raw"].keys() & by_seed["latent"].keys())  # a seed counts on both
+    finals = {v: [by_seed[v][seed] for seed in both] for v in by_seed}
     task = e["env_id"].split("/")[-1].rsplit("-v", 1)[0]
     random = json.loads((ROOT / "results" / "random" / f"{task}-repeat{e['action_repeat']}.json")
                         .read_text())["mean"]
