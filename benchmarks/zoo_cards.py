@@ -251,8 +251,15 @@ def meaning(v: zoo_stats.TaskVerdict, env_steps: int, random: dict[str, Any] | N
                  "they score (the smallest p-value an exact permutation test of them can reach "
                  f"is {zoo_stats.smallest_p(n_raw, n_latent):.2f}); that takes "
                  f"{zoo_stats.runs_needed()} runs a side.")
+    elif v.word == "not separable" and v.difference.low <= 0 <= v.difference.high:
+        text += (" The interval holds 0 (exact permutation test of the difference of means: p = "
+                 f"{p_text(v)}).")
     elif v.word == "not separable":
-        text += " The interval holds 0."
+        text += (" The interval excludes 0, but the runs overlap too much to separate them: an "
+                 f"exact permutation test of the difference of means gives p = {p_text(v)}, "
+                 f"above {1 - zoo_stats.CONFIDENCE:.2f}.")
+    else:
+        text += f" An exact permutation test of the difference of means gives p = {p_text(v)}."
     if v.neither_learned and random is not None:
         text += (f" Neither input ended more than {zoo_stats.MARGIN:.0f} above random actions "
                  f"({random['mean']:.1f}) in every seed: at this budget SAC has not reliably "
@@ -374,13 +381,14 @@ def card(name: str, e: dict[str, Any], cards_dir: Path = CARDS) -> dict[str, Any
         v = verdict(sac, random)
         figures["sac_verdict"] = verdict_label(v)
         figures["sac_difference"] = v.difference.rounded(1)
+        figures["sac_p"] = None if v.p_value != v.p_value else round(v.p_value, 4)
         figures["sac_runs"] = list(v.runs)
         lines += ["## What it means", "", meaning(v, sac["env_steps"], random), "",
                   "How the verdict is reached, and the zoo's figures over every task: "
                   "[the SAC comparison, judged](../zoo.md#the-sac-comparison-judged).", ""]
     else:
         figures["sac_raw"] = figures["sac_latent"] = figures["sac_verdict"] = None
-        figures["sac_difference"] = figures["sac_runs"] = None
+        figures["sac_difference"] = figures["sac_runs"] = figures["sac_p"] = None
         done = "" if sac is None else " Runs done so far: " + ", ".join(
             f"{r['variant']} seed {r['seed']} (final {r['final_eval_return']:.1f})"
             for r in sac["runs"]) + "."
@@ -521,7 +529,8 @@ def cards(docs: Path = ROOT / "docs", readme: Path | None = ROOT / "README.md",
         "first, and each card shows the others); the authors' mean: their 5 seeds at the "
         "nearest evaluation step; SAC: SB3 SAC defaults at 50k env steps, mean final return on "
         "raw states / on the latent; latent vs raw: the verdict, and the mean final return on the "
-        "latent minus on raw states with its 95% bootstrap interval "
+        "latent minus on raw states with its 95% bootstrap interval, and the p-value of an exact "
+        "permutation test of that difference "
         "([the SAC comparison, judged](#the-sac-comparison-judged)). Each name links its card."
         "\n\nThe kind column says what a latent is "
         "for. A `features + actor (DDPG)` latent was trained with its own DDPG agent: wrap an "
@@ -636,18 +645,25 @@ def aggregate_line(j: dict[str, Any]) -> str:
             f"({_counts(j)}, final returns normalised random-to-1000): interquartile mean "
             f"{iqm['latent'].text()} against {iqm['raw'].text()}, probability that a latent run "
             f"ends above a raw run {p.text()}, {zoo_stats.CONFIDENCE:.0%} stratified bootstrap "
-            f"intervals. Per task, a verdict needs {zoo_stats.runs_needed()} runs a side.")
+            f"intervals. Per task, a verdict needs {zoo_stats.runs_needed()} runs a side and an "
+            "exact permutation test at p <= 0.05.")
+
+
+def p_text(v: zoo_stats.TaskVerdict) -> str:
+    """The verdict's permutation p-value, ``"0.008"``; ``"-"`` without one (one run a side)."""
+    return "-" if v.p_value != v.p_value else f"{v.p_value:.3f}"
 
 
 def judged_table(j: dict[str, Any]) -> list[str]:
     """Each task's runs, difference with its interval, and verdict, as table lines."""
     lines = ["| task | raw: each seed's final return | latent: each seed's final return | random "
-             "actions | latent - raw [95% CI] | verdict | learned in every seed (raw / latent) |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "actions | latent - raw [95% CI] | permutation p | verdict | learned in every seed "
+             "(raw / latent) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, t in j["tasks"].items():
         v = t["verdict"]
         lines.append(f"| [{name}](zoo/{name}.md) | {each(t['raw'])} | {each(t['latent'])} | "
-                     f"{t['random']:.1f} | {v.difference.text('+.1f')} | {v.word} | "
+                     f"{t['random']:.1f} | {v.difference.text('+.1f')} | {p_text(v)} | {v.word} | "
                      f"{'yes' if v.learned['raw'] else 'no'} / "
                      f"{'yes' if v.learned['latent'] else 'no'} |")
     return lines
@@ -688,9 +704,12 @@ def judged_section(j: dict[str, Any], index: dict[str, Any]) -> str:
              "an interval holding 0.5 cannot tell.",
              "- **Per task.** The mean final return on the latent minus on raw states, with a "
              "95% bootstrap interval (each input's runs resampled on their own). \"better\" or "
-             "\"worse\" needs the interval wholly above or below 0 *and* enough runs to separate "
-             "two inputs at 95% at all: the smallest two-sided p-value an exact permutation "
-             "test of n and m runs can reach is 2 / C(n + m, n), 0.33 for 2 runs a side, so "
+             "\"worse\" needs the interval wholly above or below 0 *and* an exact two-sided "
+             "permutation test of the difference of means (`scipy.stats.permutation_test` over "
+             "every split of the n + m runs into groups of n and m) at p <= 0.05. The test "
+             "guards the interval: at 4-5 runs a side the percentile bootstrap is too narrow, "
+             "and its \"95%\" interval can exclude 0 for runs that overlap. The smallest p the "
+             "test can reach is 2 / C(n + m, n), 0.33 for 2 runs a side, so at least "
              f"{need} runs a side are needed. With fewer, the bootstrap's \"95%\" interval is "
              "only the span from the worst latent run minus the best raw run to the best minus "
              "the worst, and it excludes 0 whenever the runs do not overlap: the verdict is "

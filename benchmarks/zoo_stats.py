@@ -4,7 +4,8 @@ al. recommend ("Deep RL at the Edge of the Statistical Precipice", NeurIPS 2021)
 - :func:`normalise`: a run's final return on a 0-1 scale per task, random actions at 0 and the
   DMC ceiling of 1000 at 1 ("random-to-1000"), so tasks can be pooled;
 - :func:`task_verdict`: per task, the difference of mean final returns (latent minus raw) with a
-  bootstrap 95% interval, and the verdict "better", "worse" or "not separable";
+  bootstrap 95% interval and an exact permutation test (:func:`permutation_p`), and the verdict
+  "better", "worse" or "not separable";
 - :func:`aggregate`: the interquartile mean (IQM) or the mean over every run of every task, with
   a stratified bootstrap 95% interval (runs resampled within each task and input);
 - :func:`probability_of_improvement`: P(a latent run beats a raw run of the same task), averaged
@@ -14,7 +15,8 @@ al. recommend ("Deep RL at the Edge of the Statistical Precipice", NeurIPS 2021)
 
 The resampling is :func:`scipy.stats.bootstrap` (percentile intervals, the method of the paper's
 ``rliable``), seeded with :data:`RANDOM_STATE` so the same results give the same intervals, and
-the IQM is :func:`scipy.stats.trim_mean`. Every function works for any number of runs a side; with
+the IQM is :func:`scipy.stats.trim_mean`; the per-task test is :func:`scipy.stats.permutation_test`
+over every split of the runs. Every function works for any number of runs a side; with
 one run a side there is no interval (``low`` and ``high`` are ``nan``).
 """
 
@@ -71,6 +73,8 @@ class TaskVerdict:
         runs: ``(raw runs, latent runs)``.
         separable: Whether this many runs could separate the two at :data:`CONFIDENCE` at all
             (:func:`separable`); if not, the word is "not separable" whatever the interval.
+        p_value: The exact two-sided permutation test of the difference of means
+            (:func:`permutation_p`); "better" or "worse" needs it at most ``1 - CONFIDENCE``.
         learned: ``{"raw": bool, "latent": bool}``: every run of that input ended more than
             :data:`MARGIN` above random actions (``True`` for both without a random baseline).
     """
@@ -80,6 +84,7 @@ class TaskVerdict:
     runs: tuple[int, int]
     separable: bool
     learned: dict[str, bool]
+    p_value: float = nan
 
     @property
     def neither_learned(self) -> bool:
@@ -162,6 +167,38 @@ def difference(raw: Sequence[float], latent: Sequence[float]) -> Interval:
     return _bootstrap((np.asarray(raw, float), np.asarray(latent, float)), diff)
 
 
+def permutation_p(raw: Sequence[float], latent: Sequence[float]) -> float:
+    """The two-sided p-value of an exact permutation test of the difference of means: the share
+    of all ``C(n_raw + n_latent, n_raw)`` ways to split the runs into two groups of those sizes
+    whose difference is at least as extreme as the observed one (twice the smaller tail, at most
+    1). Above ~200,000 splits it samples :data:`N_RESAMPLES` of them, seeded. ``nan`` with one
+    run a side or fewer.
+
+    The bootstrap's percentile interval is too narrow at 4-5 runs a side (it treats each side's
+    few runs as the whole population): its "95%" can exclude 0 for runs that overlap, which an
+    exact test, using only the order of the split, does not confuse with a separation.
+
+    Example:
+        >>> round(permutation_p([100.0, 120, 90, 110, 105], [800.0, 820, 790, 810, 805]), 4)
+        0.0079
+        >>> round(permutation_p([343.6, 411.1, 167.8, 234.8, 202.1],
+        ...                     [332.4, 404.2, 598.9, 263.9, 468.3]), 3)  # overlapping runs
+        0.095
+    """
+    if min(len(raw), len(latent)) < 2:
+        return nan
+
+    def diff(r: np.ndarray, lat: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.mean(lat, axis=axis) - np.mean(r, axis=axis)
+
+    exact = comb(len(raw) + len(latent), len(raw)) <= 200_000
+    result = stats.permutation_test(
+        (np.asarray(raw, float), np.asarray(latent, float)), diff, vectorized=True,
+        permutation_type="independent", alternative="two-sided",
+        n_resamples=np.inf if exact else N_RESAMPLES, random_state=RANDOM_STATE)
+    return float(result.pvalue)
+
+
 def learned(returns: Sequence[float], random_return: float | None, margin: float = MARGIN) -> bool:
     """Every run ended more than ``margin`` above random actions (``True`` without a baseline).
 
@@ -177,8 +214,9 @@ def task_verdict(raw: Sequence[float], latent: Sequence[float],
     """One task's verdict from the final returns of its runs on each input.
 
     "better" (or "worse") when the bootstrap interval of the difference of means lies above (or
-    below) 0 and there are enough runs to separate the two at all (:func:`separable`); "not
-    separable" otherwise.
+    below) 0, the exact permutation test (:func:`permutation_p`) gives at most ``1 -
+    CONFIDENCE``, and there are enough runs to separate the two at all (:func:`separable`);
+    "not separable" otherwise.
 
     Example:
         >>> task_verdict([100.0, 120, 90, 110], [800.0, 820, 790, 810]).word
@@ -188,13 +226,15 @@ def task_verdict(raw: Sequence[float], latent: Sequence[float],
     """
     d = difference(raw, latent)
     can = separable(len(raw), len(latent))
+    p = permutation_p(raw, latent)
+    tested = can and p <= 1 - CONFIDENCE
     word = "not separable"
-    if can and d.low > 0:
+    if tested and d.low > 0:
         word = "better"
-    elif can and d.high < 0:
+    elif tested and d.high < 0:
         word = "worse"
     return TaskVerdict(word, d, (len(raw), len(latent)), can, {
-        "raw": learned(raw, random_return), "latent": learned(latent, random_return)})
+        "raw": learned(raw, random_return), "latent": learned(latent, random_return)}, p)
 
 
 def iqm(scores: np.ndarray, axis: int = -1) -> np.ndarray:

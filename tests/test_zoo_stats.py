@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import doctest
 import importlib.util
+import itertools
 import json
 import math
 import re
@@ -32,6 +33,21 @@ def _cards():
 
 
 CARDS = _cards()
+
+
+def _exact_p(raw: list[float], latent: list[float]) -> float:
+    """The exact two-sided permutation p-value of the difference of means, by listing every
+    split of the runs (independent of scipy): twice the smaller tail, at most 1."""
+    runs, n = raw + latent, len(raw)
+    observed = np.mean(latent) - np.mean(raw)
+    diffs = []
+    for chosen in itertools.combinations(range(len(runs)), n):
+        rest = [runs[i] for i in range(len(runs)) if i not in chosen]
+        diffs.append(np.mean(rest) - np.mean([runs[i] for i in chosen]))
+    diffs = np.array(diffs)
+    tol = 1e-9 * max(1.0, abs(observed))
+    tails = (np.mean(diffs >= observed - tol), np.mean(diffs <= observed + tol))
+    return min(1.0, 2 * min(tails))
 RANDOM = {"mean": 20.0}  # a random-action baseline
 
 
@@ -85,7 +101,26 @@ def test_overlapping_runs_are_not_separable(tmp_path: Path) -> None:
     assert v.difference.low < 0 < v.difference.high
     assert v.word == "not separable"
     sentence = CARDS.meaning(v, 50_000, RANDOM)
-    assert "cannot be told apart from" in sentence and "The interval holds 0." in sentence
+    assert "cannot be told apart from" in sentence and "The interval holds 0 (" in sentence
+
+
+def test_an_interval_clear_of_0_does_not_decide_for_overlapping_runs(tmp_path: Path) -> None:
+    # fish-upright's shape at 5 runs a side: the percentile interval excludes 0, the runs overlap
+    raw, latent = [343.6, 411.1, 167.8, 234.8, 202.1], [332.4, 404.2, 598.9, 263.9, 468.3]
+    v = _verdict(tmp_path, raw, latent)
+    assert v.separable and v.difference.low > 0  # the bootstrap alone would say "better"
+    assert 0.05 < v.p_value == pytest.approx(_exact_p(raw, latent))
+    assert v.word == "not separable"
+    sentence = CARDS.meaning(v, 50_000, RANDOM)
+    assert "overlap too much" in sentence and f"p = {v.p_value:.3f}" in sentence
+
+
+def test_a_separation_passes_the_permutation_test(tmp_path: Path) -> None:
+    # one latent run below one raw run: the test still separates them at 5 runs a side
+    raw, latent = [100.0, 420, 90, 110, 105], [400.0, 820, 790, 810, 805]
+    v = _verdict(tmp_path, raw, latent)
+    assert v.p_value == pytest.approx(_exact_p(raw, latent)) and v.p_value <= 0.05
+    assert v.word == "better" and "permutation test" in CARDS.meaning(v, 50_000, RANDOM)
 
 
 def test_two_runs_a_side_never_separate_however_far_apart(tmp_path: Path) -> None:
@@ -208,15 +243,16 @@ def test_the_committed_verdict_follows_from_the_runs(name: str) -> None:
     raw, latent, random = _committed(name)
     word, *flag = zoo.entry(name)["sac_verdict"].split("; ")
     few = 2 / math.comb(len(raw) + len(latent), len(raw)) > 0.05  # no test could tell
-    # better needs every latent run above every raw run at least, and enough runs
+    p = _exact_p(raw, latent)
+    # better needs the latent's mean above, an exact test that separates them, and enough runs
     if word == "better":
-        assert min(latent) > max(raw) and not few
+        assert np.mean(latent) > np.mean(raw) and p <= 0.05 and not few
     if word == "worse":
-        assert max(latent) < min(raw) and not few
-    if len(raw) == len(latent) == 2:
+        assert np.mean(latent) < np.mean(raw) and p <= 0.05 and not few
+    if len(raw) == len(latent) == 2 or p > 0.05:
         assert word == "not separable"
-    if min(latent) <= max(raw) and max(latent) >= min(raw):  # the runs overlap
-        assert word == "not separable"
+    if min(latent) > max(raw) and not few:  # no overlap, enough runs: the test separates
+        assert word == "better"
     learned = [all(r > random + 50 for r in side) for side in (raw, latent)]
     assert (flag == [CARDS.NEITHER]) == (not any(learned))
     card = (ROOT / "docs" / "zoo" / f"{name}.md").read_text()

@@ -174,7 +174,14 @@ def _fmt(value: Any, spec: str = ".1f") -> str:
 
 def _verdict(e: dict[str, Any]) -> str:
     """The table's ``latent vs raw`` cell: the verdict, the difference of mean final returns with
-    its interval, and whether neither input learned; ``-`` where not measured."""
+    its interval, the permutation test's p-value, and whether neither input learned; ``-`` where
+    not measured.
+
+    Example:
+        >>> _verdict({"sac_verdict": "better", "sac_difference": [64.4, 37.8, 92.5],
+        ...           "sac_p": 0.0079})
+        'better, +64 [+38, +92], p 0.008'
+    """
     verdict = e.get("sac_verdict")
     if not verdict:
         return "-"
@@ -182,6 +189,8 @@ def _verdict(e: dict[str, Any]) -> str:
     if e.get("sac_difference"):
         value, low, high = e["sac_difference"]
         word += f", {value:+.0f}" + ("" if low is None else f" [{low:+.0f}, {high:+.0f}]")
+    if e.get("sac_p") is not None:
+        word += f", p {e['sac_p']:.3f}"
     return "; ".join([word, *flag])
 
 
@@ -207,10 +216,11 @@ def table() -> str:
     run's last evaluation return (the greedy actor, or the greedy plan for a ``dynamics``
     latent) beside the authors' mean at the same budget, SAC on raw states / on the latent at
     50k env steps (mean final return), the verdict on the latent against raw states with the
-    difference of means and its 95% bootstrap interval (its card says why), and how many seeds
+    difference of means, its 95% bootstrap interval and the exact permutation test's p-value
+    (its card says why), and how many seeds
     stand behind the figures: pretraining seeds run (which one ships) / SAC runs raw+latent."""
     head = ["name", "kind", "env id", "env steps", "TCRL return", "authors' mean (at)",
-            "SAC raw / latent (50k)", "latent vs raw: latent - raw [95% CI]",
+            "SAC raw / latent (50k)", "latent vs raw: latent - raw [95% CI], p",
             "seeds: TCRL / SAC raw+latent"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for name in names():
