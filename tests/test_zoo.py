@@ -239,7 +239,8 @@ def test_the_cards_follow_from_the_committed_files(tmp_path: Path) -> None:
     planning = (ROOT / "docs" / "planning.md").read_text()
     block = planning.split("<!-- ddpg-plans -->\n", 1)[1].split("\n<!-- /ddpg-plans -->", 1)[0]
     names = planning_cards.ddpg_measured()
-    assert names == ["cartpole-swingup", "cheetah-run", "quadruped-walk", "reacher-easy", "walker-walk"]
+    assert names == ["cartpole-swingup", "cheetah-run", "quadruped-walk", "reacher-easy",
+                     "walker-walk"]
     assert block == planning_cards.ddpg_plans_table(names)
     seeds = planning.split("<!-- planning-seeds -->\n", 1)[1].split("\n<!-- /planning-seeds -->")[0]
     assert seeds == planning_cards.seeds_table(
